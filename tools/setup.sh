@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# One setup for every machine: README, `make setup`, .ci/run and docker/Dockerfile all run this.
+# Installs Debian's colmap (CPU build), then a venv with the package and its pinned deps.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+VENV="${VOLE_VENV:-.venv}"
+PYTHON="${PYTHON:-python3}"
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+
+if ! command -v colmap >/dev/null 2>&1 || [ "${VOLE_FORCE_APT:-0}" = "1" ]; then
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends colmap python3-venv python3-pip >/dev/null
+fi
+colmap help >/dev/null 2>&1 || QT_QPA_PLATFORM=offscreen colmap help | head -2
+
+if [ "${VOLE_NO_VENV:-0}" = "1" ]; then
+  PIP="$PYTHON -m pip"
+else
+  [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"
+  PIP="$VENV/bin/python -m pip"
+fi
+$PIP install -q --upgrade pip
+$PIP install -q -c constraints.txt -e ".[test,render]"
+echo "vole-mvs set up: $($PIP show vole-mvs 2>/dev/null | grep -i '^version')"

@@ -1,0 +1,184 @@
+"""COLMAP sparse reconstruction: database, SIFT, matching, mapping (one function per stage)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from ..errors import ReconstructionError
+from ..scene.model import Scene
+from .binary import run_colmap
+from .conf import SfmConf
+from .database import DbCamera, DbImage, create_database, database_stats
+from .model import largest_model
+
+
+@dataclass(frozen=True)
+class ImageSet:
+    """The frames as COLMAP sees them: one root folder and names relative to it."""
+
+    root: Path
+    names: list[str]
+
+
+def image_set(scene: Scene) -> ImageSet:
+    paths = [f.image_path.resolve() for f in scene.frames]
+    root = Path(os.path.commonpath([p.parent for p in paths]))
+    return ImageSet(root, [p.relative_to(root).as_posix() for p in paths])
+
+
+def _cameras_for(scene: Scene) -> tuple[list[DbCamera], list[int]]:
+    """One COLMAP camera per distinct intrinsics (or per image size when there are none)."""
+    cams: list[DbCamera] = []
+    keys: dict[tuple, int] = {}
+    index = []
+    for f in scene.frames:
+        if f.intrinsics is not None:
+            k = f.intrinsics
+            params = (k.fx, k.fy, k.cx, k.cy, *k.dist)
+            model = k.model if k.dist else "PINHOLE"
+            key = (model, k.width, k.height, tuple(round(p, 3) for p in params))
+            cam = DbCamera(model, k.width, k.height, params, True)
+        else:
+            with Image.open(f.image_path) as im:
+                w, h = im.size
+            key = ("SIMPLE_RADIAL", w, h)
+            # COLMAP's own guess for an unknown focal length (default_focal_length_factor).
+            cam = DbCamera("SIMPLE_RADIAL", w, h, (1.2 * max(w, h), w / 2, h / 2, 0.0), False)
+        if key not in keys:
+            keys[key] = len(cams)
+            cams.append(cam)
+        index.append(keys[key])
+    return cams, index
+
+
+def prepare_database(scene: Scene, images: ImageSet, db_path: Path) -> dict[str, int]:
+    cams, index = _cameras_for(scene)
+    dbimgs = []
+    for f, name, ci in zip(scene.frames, images.names, index, strict=True):
+        prior = tuple(float(v) for v in f.center) if scene.has_ar else None
+        dbimgs.append(DbImage(name, ci, prior))
+    return create_database(db_path, cams, dbimgs)
+
+
+def extract_features(db: Path, images: ImageSet, conf: SfmConf, log: Path) -> float:
+    list_path = db.parent / "image_list.txt"
+    list_path.write_text("\n".join(images.names) + "\n")
+    return run_colmap("feature_extractor", {
+        "database_path": db,
+        "image_path": images.root,
+        "image_list_path": list_path,
+        "SiftExtraction.use_gpu": 0,
+        "SiftExtraction.num_threads": conf.num_threads,
+        "SiftExtraction.max_image_size": conf.max_image_size,
+        "SiftExtraction.max_num_features": conf.max_num_features,
+    }, log)
+
+
+def _view_geometry(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres and the point the capture looks at (where optical axes converge)."""
+    centers = scene.centers()
+    if scene.has_poses:
+        dirs = np.stack([f.c2w[:3, 2] for f in scene.frames])
+        # least-squares point closest to all optical axes
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for c, d in zip(centers, dirs, strict=True):
+            P = np.eye(3) - np.outer(d, d)
+            A += P
+            b += P @ c
+        if np.linalg.cond(A) < 1e6:
+            return centers, np.linalg.solve(A, b)
+    # Centres only: an orbit looks at roughly its middle, below the phone.
+    target = centers.mean(0)
+    target[1] = centers[:, 1].min() - 0.5 * np.ptp(centers[:, 1]) - 0.05
+    return centers, target
+
+
+def select_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
+    """Pairs whose rays to the food differ by at most pair_max_angle_deg, plus time neighbours.
+
+    Views of a 360° orbit that look at the food from similar directions share most of what
+    they see; that closes the loop without matching every pair (4–6× faster than exhaustive).
+    """
+    centers, target = _view_geometry(scene)
+    rays = centers - target
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    n = len(rays)
+    ang = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1)))
+    pairs: set[tuple[int, int]] = set()
+    for i in range(n):
+        order = np.argsort(ang[i])
+        partners = [j for j in order if j != i and ang[i, j] <= conf.pair_max_angle_deg]
+        for j in partners[: conf.pair_max_neighbors]:
+            pairs.add((min(i, j), max(i, j)))
+        for j in range(i + 1, min(n, i + 3)):
+            pairs.add((i, j))
+    return sorted(pairs)
+
+
+def match_features(db: Path, images: ImageSet, scene: Scene, conf: SfmConf, work: Path,
+                   log: Path) -> float:
+    common = {"database_path": db, "SiftMatching.use_gpu": 0,
+              "SiftMatching.num_threads": conf.num_threads,
+              "SiftMatching.max_num_matches": conf.max_num_matches}
+    if conf.matcher == "ar_pairs" and scene.has_ar:
+        pairs = select_pairs(scene, conf)
+        path = work / "pairs.txt"
+        path.write_text("".join(f"{images.names[i]} {images.names[j]}\n" for i, j in pairs))
+        return run_colmap("matches_importer", {**common, "match_list_path": path,
+                                               "match_type": "pairs"}, log)
+    if conf.matcher in ("sequential", "ar_pairs"):
+        return run_colmap("sequential_matcher", {**common,
+                          "SequentialMatching.overlap": conf.sequential_overlap,
+                          "SequentialMatching.loop_detection": 0}, log)
+    if conf.matcher == "exhaustive":
+        return run_colmap("exhaustive_matcher", common, log)
+    raise ValueError(f"unknown matcher {conf.matcher}")
+
+
+def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    opts = {
+        "database_path": db, "image_path": images.root, "output_path": out,
+        "Mapper.num_threads": conf.num_threads,
+        "Mapper.ba_refine_focal_length": conf.refine_focal,
+        "Mapper.ba_refine_principal_point": 0,
+        "Mapper.ba_refine_extra_params": conf.refine_extra,
+        "Mapper.multiple_models": 0,
+        "Mapper.extract_colors": 1,
+    }
+    if conf.fast_ba:
+        opts.update({"Mapper.ba_global_images_ratio": 1.4, "Mapper.ba_global_points_ratio": 1.4,
+                     "Mapper.ba_global_max_num_iterations": 30,
+                     "Mapper.ba_local_max_num_iterations": 20})
+    run_colmap("mapper", opts, log)
+    return largest_model(out)
+
+
+def final_bundle_adjust(model: Path, conf: SfmConf, out: Path, log: Path) -> Path:
+    """One global BA with intrinsics refined, after mapping with the cheaper schedule."""
+    out.mkdir(parents=True, exist_ok=True)
+    run_colmap("bundle_adjuster", {
+        "input_path": model, "output_path": out,
+        "BundleAdjustment.refine_focal_length": conf.refine_focal,
+        "BundleAdjustment.refine_principal_point": 0,
+        "BundleAdjustment.refine_extra_params": conf.refine_extra,
+        "BundleAdjustment.max_num_iterations": 50,
+    }, log)
+    return out
+
+
+def check_features(db: Path, n_images: int) -> dict:
+    st = database_stats(db)
+    if st.pairs_verified == 0:
+        raise ReconstructionError("no image pair survived geometric verification", path=db,
+                                  fix="the frames need more overlap and texture; check the "
+                                      "images are of one scene")
+    return {"keypoints_per_image": st.keypoints / max(n_images, 1),
+            "pairs_matched": st.pairs_matched, "pairs_verified": st.pairs_verified,
+            "inlier_matches": st.inlier_matches}

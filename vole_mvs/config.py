@@ -1,0 +1,84 @@
+"""All settings of a run, and the named presets (fast / default / accurate)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from .colmap.conf import SFM_PRESETS, AlignConf, SfmConf
+from .errors import InputError
+from .mvs.densify import DenseSettings
+from .mvs.hull import HullSettings
+from .mvs.meshing import MeshSettings
+from .mvs.refine import REFINE_PRESETS, RefineSettings
+
+
+@dataclass(frozen=True)
+class FramesConf:
+    every: int = 1
+    """Keep every K-th frame."""
+    hamming: int = 0
+    """Drop a frame whose perceptual hash is within this many bits of the last kept (0 = off)."""
+    blur_threshold: float | None = None
+    """Drop frames sharper than this share of the median sharpness (None = off)."""
+    min_frames: int = 8
+    """Fewer usable frames than this is an input error."""
+
+
+@dataclass(frozen=True)
+class MaskConf:
+    rule: str = "fraction"
+    """Point-cloud masking: all (the paper: inside the mask in every view) | fraction."""
+    min_fraction: float = 0.8
+    """fraction rule: share of the views that see a point that must put it on the food."""
+
+
+@dataclass(frozen=True)
+class ReconstructConf:
+    preset: str = "default"
+    sfm: SfmConf = field(default_factory=SfmConf)
+    align: AlignConf = field(default_factory=AlignConf)
+    frames: FramesConf = field(default_factory=FramesConf)
+    masks: MaskConf = field(default_factory=MaskConf)
+    view_size: int = 640
+    """Longest side of the undistorted images used by masking, hull and dense stages."""
+    dense: DenseSettings = field(default_factory=DenseSettings)
+    mesh: MeshSettings = field(default_factory=MeshSettings)
+    refine: RefineSettings = field(default_factory=lambda: REFINE_PRESETS["default"])
+    hull: HullSettings = field(default_factory=HullSettings)
+    method: str = "auto"
+    """Volume method: graphcut (dense points, Delaunay + graph cut) | hull | auto."""
+    mvs: str = "builtin"
+    """builtin | openmvs (run OpenMVS binaries found on PATH / VOLE_OPENMVS_BIN)."""
+
+
+PRESETS = {
+    "fast": ReconstructConf(preset="fast", sfm=SFM_PRESETS["fast"], view_size=512,
+                            refine=REFINE_PRESETS["fast"]),
+    "default": ReconstructConf(),
+    "accurate": ReconstructConf(preset="accurate", sfm=SFM_PRESETS["accurate"], view_size=960,
+                                refine=REFINE_PRESETS["accurate"]),
+}
+
+
+def build_conf(preset: str = "default", *, method: str | None = None, frame_skip: int = 1,
+               hamming: int = 0, blur: float | None = None, scale_from: str = "ar",
+               square_mm: float = 12.0, factor: float = 1.0, mvs: str = "builtin",
+               ) -> ReconstructConf:
+    if preset not in PRESETS:
+        raise InputError(f"unknown preset {preset!r}", fix=f"use one of {', '.join(PRESETS)}")
+    conf = PRESETS[preset]
+    if method is not None:
+        if method not in ("graphcut", "hull", "auto"):
+            raise InputError(f"unknown method {method!r}", fix="use graphcut, hull or auto")
+        conf = replace(conf, method=method)
+    if scale_from not in ("ar", "checkerboard", "factor"):
+        raise InputError(f"unknown --scale-from {scale_from!r}",
+                         fix="use ar, checkerboard or factor")
+    if mvs not in ("builtin", "openmvs"):
+        raise InputError(f"unknown --mvs {mvs!r}", fix="use builtin or openmvs")
+    return replace(
+        conf,
+        frames=replace(conf.frames, every=frame_skip, hamming=hamming, blur_threshold=blur),
+        align=replace(conf.align, scale_from=scale_from, square_mm=square_mm, factor=factor),
+        mvs=mvs,
+    )

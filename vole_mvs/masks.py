@@ -1,0 +1,65 @@
+"""Given masks: read them, invert when asked, and turn values into item labels 1..k."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+# A value must cover this share of some frame to count as an item label (anti-aliased edges
+# and JPEG noise create stray values that are not items).
+_LABEL_MIN_SHARE = 0.002
+_MAX_LABELS = 16
+
+
+def read_mask_raw(path: Path, invert: bool = False) -> np.ndarray:
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None:
+        raise InputError("mask cannot be read", path=path, fix="replace it with an 8-bit PNG")
+    if m.ndim == 3:
+        m = m[..., :3].max(axis=2)
+    if m.dtype != np.uint8:
+        m = np.clip(m, 0, 255).astype(np.uint8)
+    return 255 - m if invert else m
+
+
+@dataclass(frozen=True)
+class LabelMap:
+    """Mask pixel values → item labels (0 = background)."""
+
+    values: tuple[int, ...]
+    """Pixel value of item k is values[k-1]; empty means binary masks (>127 = item 1)."""
+
+    def apply(self, raw: np.ndarray) -> np.ndarray:
+        if not self.values:
+            return (raw > 127).astype(np.uint8)
+        vals = np.array(self.values, dtype=np.int16)
+        # each pixel takes the nearest label value; faint pixels (anti-aliasing) are background
+        d = np.abs(raw[..., None].astype(np.int16) - vals)
+        lab = (np.argmin(d, axis=-1) + 1).astype(np.uint8)
+        lab[raw < vals.min() / 2] = 0
+        return lab
+
+    @property
+    def n_items(self) -> int:
+        return max(1, len(self.values))
+
+
+def infer_labels(paths: list[Path], invert: bool = False, sample: int = 12) -> LabelMap:
+    """Binary masks unless several distinct non-zero values each cover a real area."""
+    if any(p.suffix.lower() in (".jpg", ".jpeg") for p in paths):
+        return LabelMap(())  # JPEG masks carry compression noise: threshold only
+    idx = np.linspace(0, len(paths) - 1, min(sample, len(paths))).astype(int)
+    big: set[int] = set()
+    for i in idx:
+        raw = read_mask_raw(paths[i], invert)
+        counts = np.bincount(raw.ravel(), minlength=256)
+        share = counts / raw.size
+        big |= {int(v) for v in np.nonzero(share[1:] > _LABEL_MIN_SHARE)[0] + 1}
+    if len(big) <= 1 or len(big) > _MAX_LABELS:
+        return LabelMap(())
+    return LabelMap(tuple(sorted(big)))

@@ -1,0 +1,50 @@
+"""Calibrated, undistorted views: what every dense/meshing stage works on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class View:
+    """One registered image after SfM and metric alignment (world = AR world, metres, +y up)."""
+
+    name: str
+    K: np.ndarray
+    """3x3 pinhole matrix of `image` (undistorted, at the working resolution)."""
+    R: np.ndarray
+    """3x3 world-to-camera rotation (COLMAP/OpenCV axes: x right, y down, z forward)."""
+    t: np.ndarray
+    """World-to-camera translation, shape (3,): x_cam = R @ X + t."""
+    width: int
+    height: int
+    image: np.ndarray | None = None
+    """H x W x 3 uint8 RGB, undistorted."""
+    mask: np.ndarray | None = None
+    """H x W uint8 label image: 0 background, k > 0 food item k (undistorted)."""
+
+    @property
+    def center(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    @property
+    def P(self) -> np.ndarray:
+        """3x4 projection matrix K [R | t]."""
+        return self.K @ np.hstack([self.R, self.t[:, None]])
+
+    def to_camera(self, X: np.ndarray) -> np.ndarray:
+        return X @ self.R.T + self.t
+
+    def project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel coordinates (N, 2) and depths (N,) of world points X (N, 3)."""
+        Xc = self.to_camera(X)
+        z = Xc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (Xc[:, :2] / z[:, None]) @ self.K[:2, :2].T + self.K[:2, 2]
+        return uv, z
+
+    def viewing_direction(self) -> np.ndarray:
+        """Unit optical axis in world coordinates."""
+        return self.R[2]

@@ -1,0 +1,202 @@
+"""Stage: from metric cameras + masks to one closed mesh and volume per food item."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .colmap.model import SparseModel
+from .config import ReconstructConf
+from .errors import ReconstructionError
+from .mvs.densify import DenseCloud, densify
+from .mvs.hull import carve_visual_hull
+from .mvs.masking import mask_labels
+from .mvs.meshing import MeshStats, graphcut_mesh
+from .mvs.refine import refine_mesh
+from .mvs.support import Plane, fit_support_plane
+from .mvs.views import View
+from .volume import mesh_volume
+from .workspace import Workspace, settings_tag, write_json
+
+UP = np.array([0.0, 1.0, 0.0])
+
+
+def _near_food(points: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    d = points - centre
+    horiz = d - np.outer(d @ UP, UP)
+    return np.linalg.norm(horiz, axis=1) < radius
+
+
+def support_plane(table_pts: np.ndarray, food_pts: np.ndarray, cams: np.ndarray) -> Plane:
+    """The table around the food (a room is not flat everywhere: stay near the food)."""
+    if len(food_pts) >= 10:
+        centre = np.median(food_pts, axis=0)
+        extent = np.percentile(np.linalg.norm(food_pts - centre, axis=1), 95)
+        radius = max(3.0 * extent, 0.08)
+    else:
+        centre, radius = table_pts.mean(0) if len(table_pts) else cams.mean(0), 0.3
+    near = table_pts[_near_food(table_pts, centre, radius)]
+    if len(near) < 50:
+        near = table_pts
+    return fit_support_plane(near, up=UP, cameras=cams)
+
+
+def _plane_dict(p: Plane) -> dict:
+    return {"normal": p.normal.tolist(), "offset": p.offset, "inliers": p.n_inliers,
+            "rms_mm": None if not np.isfinite(p.rms) else round(p.rms * 1000, 3)}
+
+
+def _pad_bounds(lo, hi, plane: Plane, pad: float = 0.12):
+    ext = hi - lo
+    lo, hi = lo - pad * ext - 0.005, hi + pad * ext + 0.005
+    return lo, hi
+
+
+def _dense_stage(views: list[View], bounds, scale_dir: Path, ws: Workspace,
+                 conf: ReconstructConf, st) -> DenseCloud:
+    key = {"scale": scale_dir.name, "view_size": conf.view_size, "dense": conf.dense,
+           "bounds": [np.round(b, 4).tolist() for b in bounds], "masks": "given"}
+    out = ws.stage_dir("dense", settings_tag(key))
+    if ws.is_done(out):
+        return DenseCloud.load_ply(out / "dense.ply")
+    tmp = ws.begin(out)
+    cloud = densify(views, bounds=bounds, settings=conf.dense, progress=st.count)
+    cloud.save_ply(tmp / "dense.ply")
+    ws.commit(tmp, out, {"stage": "dense", "points": len(cloud), "stats": cloud.stats})
+    return cloud
+
+
+def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, ws: Workspace,
+         conf: ReconstructConf, st) -> dict:
+    key = {"scale": scale_dir.name, "views": [v.name for v in views], "conf": asdict(conf)}
+    out = ws.stage_dir("object", settings_tag(key))
+    if ws.is_done(out):
+        return _load_result(out, ws)
+
+    warnings: list[str] = []
+    cams = np.stack([v.center for v in views])
+    with st.stage("masking"):
+        sl = mask_labels(model.points, views, rule=conf.masks.rule,
+                         min_fraction=conf.masks.min_fraction)
+        plane = support_plane(model.points[sl == 0], model.points[sl > 0], cams)
+    items = list(range(1, n_items + 1))
+
+    hulls = {}
+    with st.stage("hull", f"{len(items)} item(s)"):
+        for k in items:
+            hulls[k] = carve_visual_hull(views, label=k, plane=plane, settings=conf.hull)
+    lo = np.min([h.mesh.bounds[0] for h in hulls.values()], axis=0)
+    hi = np.max([h.mesh.bounds[1] for h in hulls.values()], axis=0)
+    bounds = _pad_bounds(lo, hi, plane)
+
+    with st.stage("dense", f"{len(views)} views"):
+        cloud = _dense_stage(views, bounds, scale_dir, ws, conf, st)
+        dl = mask_labels(cloud.points, views, rule=conf.masks.rule,
+                         min_fraction=conf.masks.min_fraction)
+        table = np.vstack([cloud.points[dl == 0], model.points[sl == 0]])
+        food_all = cloud.points[dl > 0]
+        if len(food_all) >= 10:
+            plane = support_plane(table, food_all, cams)
+
+    results = []
+    meshes = []
+    with st.stage("mesh", f"{len(items)} item(s)"):
+        for k in items:
+            results.append(_item(k, cloud.subset(dl == k), views, plane, hulls[k], conf,
+                                 warnings))
+            meshes.append(results[-1]["mesh"])
+
+    tmp = ws.begin(out)
+    final_meshes = []
+    for r in results:
+        r["mesh"].export(tmp / f"mesh_{r['label']}.ply")
+        hulls[r["label"]].mesh.export(tmp / f"hull_{r['label']}.ply")
+        final_meshes.append(r.pop("mesh"))
+    obj = cloud.subset(dl > 0)
+    obj.save_ply(tmp / "object_points.ply")
+    summary = {
+        "volume_ml": round(sum(r["volume_ml"] for r in results), 3),
+        "items": results,
+        "watertight": all(r["watertight"] for r in results),
+        "method": results[0]["method"] if len({r["method"] for r in results}) == 1 else "mixed",
+        "points_dense": len(cloud), "points_object": len(obj),
+        "mesh_faces": int(sum(len(m.faces) for m in final_meshes)),
+        "plane": _plane_dict(plane), "warnings": warnings,
+        "alternatives": {r["label"]: r["alternatives"] for r in results},
+        "refine_log": {r["label"]: r.pop("refine_log") for r in results},
+    }
+    write_json(tmp / "result.json", summary)
+    ws.commit(tmp, out, {"stage": "object"})
+    return _load_result(out, ws)
+
+
+def _item(k: int, pts: DenseCloud, views, plane: Plane, hull, conf: ReconstructConf,
+          warnings: list[str]) -> dict:
+    alternatives = {"hull_ml": round(hull.volume_ml, 3)}
+    gc = None
+    refine_log: list = []
+    if len(pts) >= 200 and conf.method in ("graphcut", "auto"):
+        t0 = time.perf_counter()
+        stats = MeshStats()
+        try:
+            raw = graphcut_mesh(pts.points, (pts.vis_offsets, pts.vis_indices), views,
+                                plane=plane, settings=conf.mesh, stats=stats)
+            refined, refine_log = refine_mesh(raw, conf.refine)
+            gc = mesh_volume(refined)
+            alternatives["graphcut_ml"] = round(gc.volume_ml, 3)
+            alternatives["graphcut_raw_ml"] = round(abs(raw.volume) * 1e6, 3)
+            alternatives["graphcut_seconds"] = round(time.perf_counter() - t0, 2)
+        except ReconstructionError as e:
+            if conf.method == "graphcut":
+                raise
+            warnings.append(f"item {k}: graph-cut mesh failed ({e.message}); using the hull")
+    elif conf.method == "graphcut":
+        raise ReconstructionError(f"item {k}: only {len(pts)} dense points on the food",
+                                  fix="use --method hull, or capture with more texture/light")
+    method, res = choose(conf.method, gc, hull, alternatives, warnings, k)
+    if method == "hull":
+        res = mesh_volume(hull.mesh)
+    return {"label": k, "volume_ml": round(res.volume_ml, 3), "method": method,
+            "watertight": bool(res.watertight), "repaired": res.repaired,
+            "points": len(pts), "faces": int(len(res.mesh.faces)), "mesh": res.mesh,
+            "alternatives": alternatives, "refine_log": refine_log}
+
+
+def choose(method: str, gc, hull, alternatives: dict, warnings: list[str], k: int):
+    if method == "hull" or gc is None:
+        return "hull", None
+    if method == "graphcut":
+        return "graphcut", gc
+    # auto: the hull bounds the food from outside; a graph-cut mesh much larger than it leaked
+    ratio = gc.volume_ml / max(hull.volume_ml, 1e-9)
+    alternatives["graphcut_to_hull"] = round(ratio, 4)
+    if ratio > 1.05 or ratio < 0.5:
+        warnings.append(f"item {k}: graph-cut volume is {ratio:.2f}× the visual hull; "
+                        "using the hull")
+        return "hull", None
+    return "graphcut", gc
+
+
+def _load_result(out: Path, ws: Workspace) -> dict:
+    r = json.loads((out / "result.json").read_text())
+    meshes = [trimesh.load(out / f"mesh_{it['label']}.ply", process=False) for it in r["items"]]
+    combined = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+    _publish(combined.export, ws.mesh)
+    obj = DenseCloud.load_ply(out / "object_points.ply")
+    _publish(lambda p: obj.save_ply(p), ws.object_points)
+    r["meshes"] = meshes
+    step = max(1, len(obj) // 20000)
+    r["preview_points"] = obj.points[::step]
+    r["preview_labels"] = obj.labels[::step] if len(obj.labels) else None
+    return r
+
+
+def _publish(write, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    write(tmp)
+    tmp.replace(path)

@@ -1,0 +1,59 @@
+"""Stage progress on the console (rich), silent when quiet or not a terminal."""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+
+class Stages:
+    """Times each stage; shows a spinner (and a bar when a stage reports counts)."""
+
+    def __init__(self, console: Console | None, quiet: bool):
+        self.console = console or Console(stderr=True)
+        self.quiet = quiet
+        self.seconds: dict[str, float] = {}
+        self._progress: Progress | None = None
+        self._task = None
+
+    def __enter__(self) -> Stages:
+        if not self.quiet:
+            self._progress = Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                                      BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                                      TimeElapsedColumn(), console=self.console, transient=False)
+            self._progress.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+    @contextmanager
+    def stage(self, name: str, detail: str = ""):
+        t0 = time.perf_counter()
+        task = None
+        if self._progress is not None:
+            task = self._progress.add_task(f"{name:<10} {detail}", total=None)
+            self._task = task
+        try:
+            yield self
+        finally:
+            self.seconds[name] = round(self.seconds.get(name, 0) + time.perf_counter() - t0, 2)
+            if self._progress is not None and task is not None:
+                t = self._progress.tasks[task]
+                total = t.total if t.total is not None else 1
+                self._progress.update(task, total=total, completed=total)
+            self._task = None
+
+    def note(self, text: str) -> None:
+        """Change the current stage's description (e.g. which colmap step runs)."""
+        if self._progress is not None and self._task is not None:
+            name = self._progress.tasks[self._task].description.split(" ")[0]
+            self._progress.update(self._task, description=f"{name:<10} {text}")
+
+    def count(self, done: int, total: int) -> None:
+        if self._progress is not None and self._task is not None:
+            self._progress.update(self._task, completed=done, total=total)

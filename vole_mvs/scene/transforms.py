@@ -1,0 +1,149 @@
+"""nerfstudio / instant-ngp transforms.json (full AR poses, OpenGL camera axes)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from vole_mvs.errors import InputError
+from vole_mvs.scene.common import (
+    IMAGE_EXTS,
+    check_c2w,
+    find_mask,
+    finite_float,
+    frame_from_c2w,
+    gl_to_cv,
+    image_size,
+    natural_key,
+    read_json,
+    require_file,
+    unique_names,
+)
+from vole_mvs.scene.model import Frame, Intrinsics
+
+HAS_AR = True
+
+_FIX = "see the nerfstudio data conventions (docs.nerf.studio, 'Data conventions')"
+_DIST_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
+# nerfstudio's perspective camera models; all use k1..k4 radial + p1 p2 tangential.
+_PERSPECTIVE = {"OPENCV", "PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "PERSPECTIVE"}
+_FISHEYE = {"OPENCV_FISHEYE", "FISHEYE"}
+
+
+def _resolve(root: Path, rel: str) -> Path | None:
+    """Scene file for a nerfstudio path; Blender-style paths omit the extension."""
+    p = Path(rel)
+    p = p if p.is_absolute() else root / p
+    if p.is_file():
+        return p
+    if p.suffix.lower() not in IMAGE_EXTS:
+        for ext in (*IMAGE_EXTS, *(e.upper() for e in IMAGE_EXTS)):
+            q = p.with_name(p.name + ext)
+            if q.is_file():
+                return q
+    return None
+
+
+def _intrinsics(top: dict, fr: dict, image: Path, path: Path, where: str) -> Intrinsics | None:
+    """Per-frame keys override the shared top-level ones (NeRFCapture writes them per frame)."""
+    def get(key):
+        return fr[key] if key in fr else top.get(key)
+
+    def num(key, default=None):
+        v = get(key)
+        return default if v is None else finite_float(v, path, f"{where}{key}", _FIX)
+
+    w, h = get("w"), get("h")
+    if w is None or h is None:
+        w, h = image_size(image)
+    w = int(finite_float(w, path, f"{where}w", _FIX))
+    h = int(finite_float(h, path, f"{where}h", _FIX))
+    fx = num("fl_x")
+    if fx is None and get("camera_angle_x") is not None:
+        # instant-ngp / Blender give the horizontal field of view instead of a focal length.
+        ax = num("camera_angle_x")
+        fx = 0.5 * w / math.tan(0.5 * ax)
+    if fx is None:
+        return None
+    fy = num("fl_y")
+    if fy is None and get("camera_angle_y") is not None:
+        fy = 0.5 * h / math.tan(0.5 * num("camera_angle_y"))
+    fy = fx if fy is None else fy
+    cx, cy = num("cx", w / 2.0), num("cy", h / 2.0)
+    if fx <= 0 or fy <= 0 or w <= 0 or h <= 0:
+        raise InputError(f"{where}focal lengths and image size must be positive "
+                         f"(fl_x {fx}, fl_y {fy}, w {w}, h {h})", path=path, fix=_FIX)
+    k = {key: num(key, 0.0) for key in _DIST_KEYS}
+    cam = str(get("camera_model") or "OPENCV").upper()
+    if cam in _FISHEYE:
+        return Intrinsics(fx, fy, cx, cy, w, h, "OPENCV_FISHEYE",
+                          (k["k1"], k["k2"], k["k3"], k["k4"]))
+    if cam not in _PERSPECTIVE:
+        raise InputError(f"{where}camera_model {cam} is not supported", path=path,
+                         fix="use a perspective (OPENCV/PINHOLE) or OPENCV_FISHEYE capture")
+    if k["k4"] != 0.0:
+        # For perspective cameras nerfstudio's k4 multiplies r^8 in the numerator; COLMAP's
+        # FULL_OPENCV puts k4 in a denominator, so the value cannot be carried over.
+        raise InputError(f"{where}k4 = {k['k4']} on a perspective camera has no COLMAP "
+                         "equivalent", path=path,
+                         fix="undistort the images first, or recalibrate without k4")
+    if k["k3"] != 0.0:
+        return Intrinsics(fx, fy, cx, cy, w, h, "FULL_OPENCV",
+                          (k["k1"], k["k2"], k["p1"], k["p2"], k["k3"], 0.0, 0.0, 0.0))
+    if any(k[key] != 0.0 for key in ("k1", "k2", "p1", "p2")):
+        return Intrinsics(fx, fy, cx, cy, w, h, "OPENCV", (k["k1"], k["k2"], k["p1"], k["p2"]))
+    return Intrinsics(fx, fy, cx, cy, w, h)
+
+
+def load_frames(root: Path, *, work_dir: Path | None = None) -> list[Frame]:
+    path = require_file(root / "transforms.json", "transforms.json",
+                        fix="export the capture as nerfstudio transforms.json")
+    data = read_json(path, fix="fix the JSON syntax at that position or re-export the capture")
+    if not isinstance(data, dict) or "frames" not in data:
+        raise InputError("has no 'frames' list", path=path,
+                         fix='a transforms.json holds {"frames": [{"file_path": ..., '
+                             '"transform_matrix": ...}, ...]}')
+    raw = data["frames"]
+    if not isinstance(raw, list) or not raw:
+        raise InputError("'frames' is empty or not a list", path=path,
+                         fix="re-export the capture with its frames")
+
+    entries = []
+    for i, fr in enumerate(raw):
+        where = f"frames[{i}] "
+        if not isinstance(fr, dict) or not isinstance(fr.get("file_path"), str):
+            raise InputError(f"{where}has no 'file_path'", path=path,
+                             fix="give each frame its image path relative to the scene")
+        if "transform_matrix" not in fr:
+            raise InputError(f"{where}({fr['file_path']}) has no 'transform_matrix'", path=path,
+                             fix="give each frame its 4x4 camera-to-world matrix")
+        image = _resolve(root, fr["file_path"])
+        if image is None:
+            raise InputError(f"{where}image {fr['file_path']!r} not found", path=path,
+                             fix="fix file_path (relative to the scene folder) or restore the "
+                                 "image")
+        c2w_gl = check_c2w(fr["transform_matrix"], path, f"{where}({fr['file_path']}) "
+                           "transform_matrix", fix="re-export the capture; every pose must be "
+                           "a finite rigid 4x4 camera-to-world matrix")
+        mask = None
+        if fr.get("mask_path"):
+            mask = _resolve(root, str(fr["mask_path"]))
+            if mask is None:
+                raise InputError(f"{where}mask {fr['mask_path']!r} not found", path=path,
+                                 fix="fix mask_path or remove it from the frame")
+        else:
+            mask = find_mask(root / "masks", image.stem)
+        entries.append((fr["file_path"], image, c2w_gl, mask, _intrinsics(
+            data, fr, image, path, where)))
+
+    seen: dict[Path, str] = {}
+    for rel, image, *_ in entries:
+        if image in seen:
+            raise InputError(f"image {rel!r} is listed twice (also as {seen[image]!r})",
+                             path=path, fix="keep one frame entry per image")
+        seen[image] = rel
+    # nerfstudio sorts frames by file name too: JSON order is not capture order.
+    entries.sort(key=lambda e: natural_key(e[0]))
+    names = unique_names([e[1] for e in entries], root)
+    return [frame_from_c2w(name, image, gl_to_cv(c2w), intrinsics=intr, mask_path=mask)
+            for name, (_, image, c2w, mask, intr) in zip(names, entries, strict=True)]
