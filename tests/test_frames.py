@@ -120,7 +120,7 @@ def test_too_few_left_names_the_setting(tmp_path):
 
     with pytest.raises(InputError) as e:
         select_frames(s, every=4)
-    assert "--every" in e.value.fix
+    assert "--frame-skip" in e.value.fix
 
 
 def test_all_blank_is_reported(tmp_path):

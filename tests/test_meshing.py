@@ -264,3 +264,44 @@ def test_footprint_keeps_a_ring_hole():
     # One point per 2 mm cell; the region is shrunk by about a cell on either edge.
     area = len(fp) * 0.002**2
     assert area == pytest.approx(np.pi * (0.053**2 - 0.027**2), rel=0.05)
+
+
+def test_table_points_carve_the_undercut_of_a_ball():
+    """A ball touching the table: only rays to the table under its bulge can tell that the
+    space there is empty; without them the cut fills it like a visual hull would."""
+    rng = np.random.default_rng(9)
+    r = 0.04
+    c = np.array([0.0, r, 0.0])
+    views = ring(16, 0.3, (0.1, 0.25))
+    C = np.array([v.center for v in views])
+    P, N = sphere(rng, 5000, r, centre=c)
+    vis = front_visibility(P, N, views)
+    keep = np.array([len(v) >= 2 for v in vis]) & (P[:, 1] > 0.0005)
+    P, vis = P[keep], [v for v, k in zip(vis, keep, strict=True) if k]
+    a = rng.uniform(0, 2 * np.pi, 4000)
+    rho = np.sqrt(rng.uniform(0, 0.1**2, 4000))
+    table = np.c_[rho * np.cos(a), np.zeros(4000), rho * np.sin(a)]
+    # Table point → camera segments that miss the ball (analytic ray–sphere test).
+    d = C[None, :, :] - table[:, None, :]
+    length = np.linalg.norm(d, axis=2)
+    d /= length[..., None]
+    oc = (table - c)[:, None, :]
+    b = np.einsum("tcj,tcj->tc", d, oc)
+    disc = b * b - (np.einsum("tcj,tcj->tc", oc, oc) - r * r)
+    t_hit = -b - np.sqrt(np.maximum(disc, 0))
+    seen = ~((disc > 0) & (t_hit > 0) & (t_hit < length))
+    t_vis = [np.flatnonzero(s) for s in seen]
+    table[:, 1] += rng.normal(scale=NOISE, size=len(table))
+    plane = fit_support_plane(table, cameras=C)
+    true_volume = 4 / 3 * np.pi * r**3
+
+    stats = MeshStats()
+    mesh = graphcut_mesh(P, vis, views, plane=plane, support=(table, t_vis), stats=stats)
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert abs(mesh.volume / true_volume - 1) < 0.03  # measured: +0.1 %
+    assert stats.support_points > 300
+    assert plane.signed_distance(mesh.vertices).min() < 1e-6  # still standing on the table
+    # Without them the unseen space under the bulge can only be filled, never carved
+    # (measured: +1.7 % here, +5 % with 9k points).
+    filled = graphcut_mesh(P, vis, views, plane=plane)
+    assert filled.volume > mesh.volume

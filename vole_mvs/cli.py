@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from .errors import VoleError
@@ -29,9 +30,11 @@ def _fail(err: BaseException) -> None:
     if _state["debug"]:
         traceback.print_exception(err)
     if isinstance(err, VoleError):
-        console.print(f"[bold red]error:[/] {err.line()}", highlight=False, soft_wrap=True)
+        # escape: paths and quoted file lines may hold "[...]", which rich would eat as markup
+        console.print(f"[bold red]error:[/] {escape(err.line())}", highlight=False,
+                      soft_wrap=True)
         raise typer.Exit(err.exit_code)
-    console.print(f"[bold red]internal error:[/] {type(err).__name__}: {err} "
+    console.print(f"[bold red]internal error:[/] {type(err).__name__}: {escape(str(err))} "
                   "(rerun with --debug for the traceback)", highlight=False, soft_wrap=True)
     raise typer.Exit(10)
 
@@ -48,8 +51,9 @@ def reconstruct(
     frame_skip: int = typer.Option(1, "--frame-skip", min=1, help="keep every K-th frame"),
     hamming: int = typer.Option(0, "--hamming", min=0,
                                 help="drop frames within D bits (phash) of the last kept"),
-    blur: float = typer.Option(None, "--blur", help="drop frames sharper than this share of the "
-                               "median sharpness (e.g. 0.35)"),
+    blur: float = typer.Option(None, "--blur-threshold", help="drop frames less sharp than this "
+                               "share of the median sharpness (e.g. 0.35)"),
+    min_frames: int = typer.Option(8, "--min-frames", min=3, help="fewest usable frames"),
     scale_from: str = typer.Option("ar", "--scale-from", help="ar | checkerboard | factor"),
     square_mm: float = typer.Option(12.0, "--square-mm", help="checkerboard square size (mm)"),
     scale: float = typer.Option(1.0, "--scale", help="--scale-from factor: metres per unit"),
@@ -65,8 +69,8 @@ def reconstruct(
 
     try:
         conf = build_conf(preset, method=method, frame_skip=frame_skip, hamming=hamming,
-                          blur=blur, scale_from=scale_from, square_mm=square_mm, factor=scale,
-                          mvs=mvs)
+                          blur=blur, min_frames=min_frames, scale_from=scale_from,
+                          square_mm=square_mm, factor=scale, mvs=mvs)
         report = run(scene, out, conf, fmt=fmt, mask_invert=mask_invert, force=force,
                      quiet=quiet or as_json, console=console)
     except (VoleError, Exception) as err:  # noqa: BLE001 - the CLI owns every exit path
@@ -94,23 +98,17 @@ def _summary(r: dict) -> None:
     t.add_row("outputs", str(Path(r["workspace"])))
     out_console.print(t)
     for w in r.get("warnings", []):
-        console.print(f"[yellow]warning:[/] {w}", highlight=False)
+        console.print(f"[yellow]warning:[/] {escape(w)}", highlight=False, soft_wrap=True)
 
 
 @app.command()
 def doctor():
     """Check colmap, Python packages, optional OpenMVS, disk and memory."""
-    from .doctor import run_checks
+    from .doctor import print_report
 
-    ok, rows = run_checks()
-    t = Table(title="vole-mvs doctor")
-    for col in ("check", "status", "detail"):
-        t.add_column(col)
-    for name, good, detail in rows:
-        t.add_row(name, "[green]ok[/]" if good else "[red]missing[/]", detail)
-    out_console.print(t)
-    if not ok:
-        raise typer.Exit(2)
+    code = print_report(out_console, console)
+    if code:
+        raise typer.Exit(code)
 
 
 def main() -> None:

@@ -43,6 +43,8 @@ class ReconstructConf:
     """Longest side of the undistorted images used by masking, hull and dense stages."""
     dense: DenseSettings = field(default_factory=DenseSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
+    mesh_max_points: int = 60000
+    """Food points handed to the graph-cut mesher (thinned evenly, most confident kept)."""
     refine: RefineSettings = field(default_factory=lambda: REFINE_PRESETS["default"])
     hull: HullSettings = field(default_factory=HullSettings)
     method: str = "auto"
@@ -61,9 +63,9 @@ PRESETS = {
 
 
 def build_conf(preset: str = "default", *, method: str | None = None, frame_skip: int = 1,
-               hamming: int = 0, blur: float | None = None, scale_from: str = "ar",
-               square_mm: float = 12.0, factor: float = 1.0, mvs: str = "builtin",
-               ) -> ReconstructConf:
+               hamming: int = 0, blur: float | None = None, min_frames: int = 8,
+               scale_from: str = "ar", square_mm: float = 12.0, factor: float = 1.0,
+               mvs: str = "builtin") -> ReconstructConf:
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}", fix=f"use one of {', '.join(PRESETS)}")
     conf = PRESETS[preset]
@@ -78,7 +80,8 @@ def build_conf(preset: str = "default", *, method: str | None = None, frame_skip
         raise InputError(f"unknown --mvs {mvs!r}", fix="use builtin or openmvs")
     return replace(
         conf,
-        frames=replace(conf.frames, every=frame_skip, hamming=hamming, blur_threshold=blur),
+        frames=replace(conf.frames, every=frame_skip, hamming=hamming, blur_threshold=blur,
+                       min_frames=min_frames),
         align=replace(conf.align, scale_from=scale_from, square_mm=square_mm, factor=factor),
         mvs=mvs,
     )

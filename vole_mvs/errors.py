@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+
+_BREAKS = re.compile(r"\s*[\r\n]+\s*")
 
 
 class VoleError(Exception):
@@ -19,7 +22,9 @@ class VoleError(Exception):
     def line(self) -> str:
         where = f"{self.path}: " if self.path is not None else ""
         fix = f" — {self.fix}" if self.fix else ""
-        return f"{where}{self.message}{fix}"
+        # The CLI promises one line per error; messages quoting tool output or file content
+        # may carry newlines of their own.
+        return _BREAKS.sub(" | ", f"{where}{self.message}{fix}")
 
 
 class InputError(VoleError):

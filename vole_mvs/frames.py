@@ -121,7 +121,8 @@ def select_frames(scene: Scene, *, every: int = 1, hamming: int = 0,
     sharp neighbour is compared with.
     """
     if every < 1:
-        raise InputError(f"every must be 1 or more, got {every}", fix="use --every 1 to keep all")
+        raise InputError(f"every must be 1 or more, got {every}",
+                         fix="use --frame-skip 1 to keep all")
     if hamming < 0:
         raise InputError(f"hamming must be 0 or more, got {hamming}",
                          fix="use --hamming 0 to disable it")
@@ -175,7 +176,7 @@ def select_frames(scene: Scene, *, every: int = 1, hamming: int = 0,
     if len(idx) < min_frames:
         fixes = []
         if report.dropped_every:
-            fixes.append("lower --every")
+            fixes.append("lower --frame-skip")
         if report.dropped_blur:
             fixes.append("lower --blur-threshold")
         if report.dropped_hamming:

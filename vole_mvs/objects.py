@@ -21,6 +21,7 @@ from .mvs.refine import refine_mesh
 from .mvs.support import Plane, fit_support_plane
 from .mvs.views import View
 from .volume import mesh_volume
+from .warnings import mask_agreement
 from .workspace import Workspace, settings_tag, write_json
 
 UP = np.array([0.0, 1.0, 0.0])
@@ -68,7 +69,9 @@ def _dense_stage(views: list[View], bounds, scale_dir: Path, ws: Workspace,
     cloud = densify(views, bounds=bounds, settings=conf.dense, progress=st.count)
     cloud.save_ply(tmp / "dense.ply")
     ws.commit(tmp, out, {"stage": "dense", "points": len(cloud), "stats": cloud.stats})
-    return cloud
+    # dense.ply stores float32: reading it back gives a fresh run the very points a resumed
+    # run loads, so both end with the same volume (in memory it was float64: ±0.1 mL apart).
+    return DenseCloud.load_ply(out / "dense.ply")
 
 
 def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, ws: Workspace,
@@ -106,9 +109,13 @@ def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, w
     results = []
     meshes = []
     with st.stage("mesh", f"{len(items)} item(s)"):
+        on_table = (dl == 0) & (np.abs(plane.signed_distance(cloud.points)) < 0.003)
+        support = cloud.subset(on_table)
         for k in items:
-            results.append(_item(k, cloud.subset(dl == k), views, plane, hulls[k], conf,
-                                 warnings))
+            area = hulls[k].mesh.area
+            food = thin_cloud(cloud.subset(dl == k), area, conf.mesh_max_points)
+            ring = thin_cloud(support, 4 * area, conf.mesh_max_points // 3)
+            results.append(_item(k, food, ring, views, plane, hulls[k], conf, warnings))
             meshes.append(results[-1]["mesh"])
 
     tmp = ws.begin(out)
@@ -127,6 +134,8 @@ def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, w
         "points_dense": len(cloud), "points_object": len(obj),
         "mesh_faces": int(sum(len(m.faces) for m in final_meshes)),
         "plane": _plane_dict(plane), "warnings": warnings,
+        "mask_agreement": mask_agreement(model.points, sl, [h.mesh.bounds for h in
+                                                            hulls.values()], plane),
         "alternatives": {r["label"]: r["alternatives"] for r in results},
         "refine_log": {r["label"]: r.pop("refine_log") for r in results},
     }
@@ -135,8 +144,23 @@ def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, w
     return _load_result(out, ws)
 
 
-def _item(k: int, pts: DenseCloud, views, plane: Plane, hull, conf: ReconstructConf,
-          warnings: list[str]) -> dict:
+def thin_cloud(cloud: DenseCloud, area_m2: float, max_points: int) -> DenseCloud:
+    """At most ~max_points, one per voxel (the most confident), keeping the cover even."""
+    if len(cloud) <= max_points:
+        return cloud
+    voxel = float(np.sqrt(area_m2 / max_points))
+    keys = np.floor(cloud.points / voxel).astype(np.int64)
+    order = np.lexsort((-cloud.confidence, keys[:, 2], keys[:, 1], keys[:, 0]))
+    k = keys[order]
+    first = np.ones(len(k), bool)
+    first[1:] = np.any(k[1:] != k[:-1], axis=1)
+    keep = np.zeros(len(cloud), bool)
+    keep[order[first]] = True
+    return cloud.subset(keep)
+
+
+def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
+          conf: ReconstructConf, warnings: list[str]) -> dict:
     alternatives = {"hull_ml": round(hull.volume_ml, 3)}
     gc = None
     refine_log: list = []
@@ -145,12 +169,15 @@ def _item(k: int, pts: DenseCloud, views, plane: Plane, hull, conf: ReconstructC
         stats = MeshStats()
         try:
             raw = graphcut_mesh(pts.points, (pts.vis_offsets, pts.vis_indices), views,
-                                plane=plane, settings=conf.mesh, stats=stats)
+                                plane=plane, settings=conf.mesh, stats=stats,
+                                support=(ring.points, (ring.vis_offsets, ring.vis_indices)))
             refined, refine_log = refine_mesh(raw, conf.refine)
             gc = mesh_volume(refined)
             alternatives["graphcut_ml"] = round(gc.volume_ml, 3)
             alternatives["graphcut_raw_ml"] = round(abs(raw.volume) * 1e6, 3)
             alternatives["graphcut_seconds"] = round(time.perf_counter() - t0, 2)
+            alternatives["graphcut_stats"] = {
+                k: v for k, v in asdict(stats).items() if k != "seconds"}
         except ReconstructionError as e:
             if conf.method == "graphcut":
                 raise
@@ -186,17 +213,12 @@ def _load_result(out: Path, ws: Workspace) -> dict:
     r = json.loads((out / "result.json").read_text())
     meshes = [trimesh.load(out / f"mesh_{it['label']}.ply", process=False) for it in r["items"]]
     combined = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
-    _publish(combined.export, ws.mesh)
+    # written aside; the pipeline publishes every output together once the run succeeded
+    combined.export(ws.pending(ws.mesh))
     obj = DenseCloud.load_ply(out / "object_points.ply")
-    _publish(lambda p: obj.save_ply(p), ws.object_points)
+    obj.save_ply(ws.pending(ws.object_points))
     r["meshes"] = meshes
     step = max(1, len(obj) // 20000)
     r["preview_points"] = obj.points[::step]
     r["preview_labels"] = obj.labels[::step] if len(obj.labels) else None
     return r
-
-
-def _publish(write, path: Path) -> None:
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    write(tmp)
-    tmp.replace(path)

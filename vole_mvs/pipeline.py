@@ -20,6 +20,7 @@ from .progress import Stages
 from .report import versions, write_preview, write_report
 from .scene import load_scene
 from .scene.checks import validate_scene
+from .warnings import doubtful_result_warnings
 from .workspace import Workspace, write_json
 
 STAGE_ORDER = ("sfm", "scale", "views", "dense", "object")
@@ -49,7 +50,8 @@ def run(scene_path: Path, out: Path, conf: ReconstructConf, *, fmt: str | None =
         with Stages(console, quiet) as st:
             report = _run(Path(scene_path), ws, conf, fmt, mask_invert, st)
             report["seconds"] = {**st.seconds, "total": round(time.perf_counter() - t_start, 2)}
-        write_report(ws.report, report)
+        write_report(ws.pending(ws.report), report)
+        ws.publish()
         return report
     finally:
         ws.unlock()
@@ -65,7 +67,7 @@ def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_inver
         scene, selection = select_frames(scene, every=fc.every, hamming=fc.hamming,
                                          blur_threshold=fc.blur_threshold,
                                          min_frames=fc.min_frames)
-        write_json(ws.root / "frames.json", selection.as_dict())
+        write_json(ws.pending(ws.root / "frames.json"), selection.as_dict())
     if conf.mvs == "openmvs":
         from .mvs.openmvs import require_openmvs
 
@@ -79,9 +81,6 @@ def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_inver
     with st.stage("scale", conf.align.scale_from):
         scale_dir = scale.main(sfm_dir, scene, names, ws, conf.align)
         model, alignment = scale.load_metric_model(sfm_dir, scale_dir)
-    if alignment.get("scale_rms_mm") is not None and alignment["scale_rms_mm"] > 15:
-        warnings.append(f"the SfM cameras sit {alignment['scale_rms_mm']:.1f} mm RMS from the "
-                        "AR positions: the metric scale is doubtful")
 
     with st.stage("views"):
         mask_reader, mask_source, n_items = _mask_reader(scene)
@@ -118,12 +117,14 @@ def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_inver
                                           "pairs_verified", "seconds") if k in sfm_info},
         "support_plane": result.get("plane"), "refine_log": result.get("refine_log"),
         "alternatives": result.get("alternatives"),
+        "mask_agreement": result.get("mask_agreement"),
         "settings": asdict(conf), "versions": versions(), "warnings": warnings,
     }
+    report["warnings"] += doubtful_result_warnings(report)
     report["frames"].pop("sharpness", None)
     cams = np.stack([v.center for v in views])
-    write_preview(ws.preview, points=result["preview_points"], labels=result["preview_labels"],
-                  cameras=cams, meshes=result["meshes"],
+    write_preview(ws.pending(ws.preview), points=result["preview_points"],
+                  labels=result["preview_labels"], cameras=cams, meshes=result["meshes"],
                   title=f"{scene.name}: {result['volume_ml']:.1f} mL ({result['method']})")
     return report
 

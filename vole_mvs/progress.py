@@ -1,4 +1,5 @@
-"""Stage progress on the console (rich), silent when quiet or not a terminal."""
+"""Stage progress on the console: a live rich display on a terminal, one plain line per
+finished stage otherwise (CI logs, pipes), nothing when quiet."""
 
 from __future__ import annotations
 
@@ -18,9 +19,12 @@ class Stages:
         self.seconds: dict[str, float] = {}
         self._progress: Progress | None = None
         self._task = None
+        # Off a terminal rich cannot redraw: it would dump its whole table at the end, a
+        # frozen spinner glyph on the stage that failed included.
+        self._plain = not quiet and not self.console.is_terminal
 
     def __enter__(self) -> Stages:
-        if not self.quiet:
+        if not self.quiet and not self._plain:
             self._progress = Progress(SpinnerColumn(), TextColumn("{task.description}"),
                                       BarColumn(), TextColumn("{task.completed}/{task.total}"),
                                       TimeElapsedColumn(), console=self.console, transient=False)
@@ -38,14 +42,21 @@ class Stages:
         if self._progress is not None:
             task = self._progress.add_task(f"{name:<10} {detail}", total=None)
             self._task = task
+        ok = False
         try:
             yield self
+            ok = True
         finally:
-            self.seconds[name] = round(self.seconds.get(name, 0) + time.perf_counter() - t0, 2)
+            dt = time.perf_counter() - t0
+            self.seconds[name] = round(self.seconds.get(name, 0) + dt, 2)
             if self._progress is not None and task is not None:
                 t = self._progress.tasks[task]
                 total = t.total if t.total is not None else 1
                 self._progress.update(task, total=total, completed=total)
+            elif self._plain and ok:
+                # A failed stage gets no line: the error that follows speaks for it.
+                self.console.print(f"{name:<10} {detail:<28} {dt:7.1f} s", markup=False,
+                                   highlight=False, soft_wrap=True)
             self._task = None
 
     def note(self, text: str) -> None:

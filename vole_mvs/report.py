@@ -42,20 +42,22 @@ def write_preview(path: Path, *, points: np.ndarray, labels: np.ndarray | None,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 5))
     views = [((0, 2), "top (x, z)"), ((0, 1), "side (x, y)"), ((2, 1), "side (z, y)")]
     for ax, ((a, b), name) in zip(axes, views, strict=True):
         if len(points):
-            c = labels if labels is not None else "0.4"
-            ax.scatter(points[:, a], points[:, b], s=0.5, c=c, cmap="tab10", alpha=0.5,
-                       linewidths=0)
+            colour = ({"c": labels, "cmap": "tab10"} if labels is not None else {"c": "0.4"})
+            ax.scatter(points[:, a], points[:, b], s=0.5, alpha=0.5, linewidths=0, **colour)
         for m in meshes:
             edges = m.vertices[m.edges_unique]
             step = max(1, len(edges) // 4000)
-            for e in edges[::step]:
-                ax.plot(e[:, a], e[:, b], color="tab:red", lw=0.2, alpha=0.6)
+            # One collection, not one plot() per edge: 12 000 artists took ~5 s per run.
+            ax.add_collection(LineCollection(edges[::step][:, :, [a, b]], colors="tab:red",
+                                             linewidths=0.2, alpha=0.6))
         ax.scatter(cameras[:, a], cameras[:, b], s=8, c="tab:blue", marker="^")
+        ax.autoscale_view()
         ax.set_title(name)
         ax.set_aspect("equal", adjustable="datalim")
         ax.invert_yaxis() if b == 2 else None

@@ -49,12 +49,7 @@ def main(scene: Scene, ws: Workspace, conf: SfmConf, *, preset: str = "default",
     stats = sfm.check_features(db, len(images.names))
     model = step("map", lambda: sfm.map_model(db, images, conf, tmp / "sparse",
                                               ws.log("mapper")))
-    if not conf.fast_ba:
-        final = model
-    else:
-        final = step("bundle_adjust", lambda: sfm.final_bundle_adjust(
-            model, conf, tmp / "model_ba", ws.log("bundle_adjuster")))
-    final.rename(tmp / "model")
+    model.rename(tmp / "model")
     sm = read_model(tmp / "model")
     n_reg = len(sm.images)
     if n_reg < min_registered:

@@ -46,6 +46,14 @@ def _boundary_edges(mesh: trimesh.Trimesh) -> int:
     return int(len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))
 
 
+def _nonmanifold_edges(mesh: trimesh.Trimesh) -> int:
+    """Edges shared by more than two faces: a mesh without boundary can still be open there."""
+    if len(mesh.faces) == 0:
+        return 0
+    _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    return int((counts > 2).sum())
+
+
 def _outward_bodies(m: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
     """Turn pieces with negative volume outward, unless they lie inside another piece's box
     (then they may be a real cavity, which a negative volume describes correctly)."""
@@ -133,9 +141,10 @@ def mesh_volume(mesh: trimesh.Trimesh, *, repair: bool = True,
                     repaired.append("made face winding consistent after closing")
 
     if not m.is_watertight:
-        nb = _boundary_edges(m)
+        nb, nm = _boundary_edges(m), _nonmanifold_edges(m)
+        shared = f", {nm} edges shared by more than two faces" if nm else ""
         raise ReconstructionError(
-            f"mesh is not closed ({nb} boundary edges"
+            f"mesh is not closed ({nb} boundary edges{shared}"
             f"{', after repair' if repair else ''}): its volume would be meaningless",
             fix="close the mesh on the support plane in the meshing stage, or refine it "
             "(vole_mvs.mvs.refine close_holes)" + ("" if repair else ", or pass repair=True"),

@@ -11,6 +11,8 @@ from pathlib import Path
 
 from .errors import WorkspaceBusyError
 
+_PENDING = ".pending"
+
 
 def settings_tag(conf) -> str:
     """Short stable hash of a settings object, so outputs made with other settings never mix."""
@@ -46,6 +48,7 @@ class Workspace:
         self.root = Path(root).resolve()
         self.logs = self.root / "logs"
         self._lock_fd: int | None = None
+        self._pending: dict[Path, Path] = {}
 
     def prepare(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
@@ -96,29 +99,76 @@ class Workspace:
     def preview(self) -> Path:
         return self.root / "preview.png"
 
+    def pending(self, path: Path) -> Path:
+        """Where to write the next version of the output `path`; `publish` moves it in.
+
+        Outputs of one run are published together, report.json last, so a run that fails
+        or is killed half way leaves the previous run's outputs as they were: never a new
+        mesh.ply beside an old report.json.
+        """
+        tmp = path.with_name(f"{path.stem}{_PENDING}{path.suffix}")
+        self._pending[path] = tmp
+        return tmp
+
+    def publish(self) -> None:
+        for final in sorted(self._pending, key=lambda p: p == self.report):
+            os.replace(self._pending[final], final)
+        self._pending.clear()
+
+    def _discard_pending(self) -> None:
+        for p in self.root.glob(f"*{_PENDING}*"):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+
     # one run at a time ---------------------------------------------------------------------
+    @property
+    def lock_path(self) -> Path:
+        return self.root / "run.lock"
+
     def lock(self) -> None:
-        path = self.root / "run.lock"
-        try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            pid = _read_pid(path)
-            if pid is not None and _alive(pid):
-                raise WorkspaceBusyError(f"another vole-mvs run (pid {pid}) is using this folder",
+        """Take the workspace for this process, or raise WorkspaceBusyError.
+
+        The lock is a flock on run.lock, not the file's existence: the kernel drops it when
+        its holder dies however it dies (SIGKILL, OOM, power cut on a local disk), so a lock
+        left by a killed run is never stale, and a recycled pid in an old file cannot block a
+        new run. The pid inside is only for the message.
+        """
+        import fcntl
+
+        path = self.lock_path
+        while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                pid = _read_pid(path)
+                who = f" (pid {pid})" if pid is not None else ""
+                raise WorkspaceBusyError(f"another vole-mvs run{who} is using this folder",
                                          path=self.root,
                                          fix="wait for it to finish or choose another --out"
                                          ) from None
-            # a stale lock from a killed run: take it over
-            path.unlink(missing_ok=True)
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        os.write(fd, str(os.getpid()).encode())
+            # The holder we waited on may have unlinked the file between our open and flock;
+            # then we locked an orphaned inode and must retry on the current file.
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
         self._lock_fd = fd
+        # A killed run's half-published outputs; only the lock holder may touch outputs.
+        self._discard_pending()
 
     def unlock(self) -> None:
         if self._lock_fd is not None:
+            # Unlink while still holding the lock, so nobody can lock the doomed inode.
+            self.lock_path.unlink(missing_ok=True)
             os.close(self._lock_fd)
             self._lock_fd = None
-            (self.root / "run.lock").unlink(missing_ok=True)
 
 
 def _read_pid(path: Path) -> int | None:
@@ -126,13 +176,3 @@ def _read_pid(path: Path) -> int | None:
         return int(path.read_text().strip())
     except (OSError, ValueError):
         return None
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import os
 import re
 import shutil
+import signal
 import subprocess
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -47,19 +50,78 @@ def _env() -> dict[str, str]:
     return env
 
 
+# What a CGAL-less build prints for `colmap delaunay_mesher` (COLMAP 3.x, exe/mvs.cc), before
+# it parses any option; a CGAL build prints the option help for `-h` and exits 0.
+_NO_CGAL = "requires CGAL"
+
+
+def _probe(exe: str, *args: str) -> tuple[int, str]:
+    try:
+        out = subprocess.run([exe, *args], capture_output=True, text=True, env=_env(),
+                             timeout=60, errors="replace")
+    except subprocess.TimeoutExpired:
+        raise ToolError(f"`{exe} {' '.join(args)}` did not answer within 60 s",
+                        fix="check that this colmap runs at all (try it in a shell)") from None
+    except OSError as e:
+        raise ToolError(f"{exe} cannot be run ({e.strerror})", fix=INSTALL_HINT) from None
+    return out.returncode, out.stdout + out.stderr
+
+
+def parse_build(help_text: str) -> tuple[str, bool]:
+    """Version and CUDA flag from `colmap help`, whose 2nd line reads e.g.
+    "(Commit Unknown on Unknown without CUDA)" (3.8) or "(Commit 1a2b on 2024-01-01 with CUDA)"."""
+    m = re.search(r"COLMAP\s+([0-9][0-9.]*\S*)", help_text)
+    version = m.group(1) if m else "unknown"
+    cuda = re.search(r"\bwith CUDA\b", help_text) is not None
+    return version, cuda
+
+
+def parse_cgal(returncode: int, text: str) -> bool:
+    return returncode == 0 and _NO_CGAL not in text
+
+
 @functools.cache
 def colmap_info() -> ColmapInfo:
     exe = find_colmap()
-    out = subprocess.run([exe, "help"], capture_output=True, text=True, env=_env(), timeout=60)
-    text = out.stdout + out.stderr
-    m = re.search(r"COLMAP\s+([0-9][0-9.]*\S*)", text)
-    version = m.group(1) if m else "unknown"
-    cuda = "without CUDA" not in text and "with CUDA" in text
+    _, text = _probe(exe, "help")
+    version, cuda = parse_build(text)
     # CGAL is only visible through the commands that need it.
-    probe = subprocess.run([exe, "delaunay_mesher", "-h"], capture_output=True, text=True,
-                           env=_env(), timeout=60)
-    cgal = probe.returncode == 0 and "CGAL" not in (probe.stdout + probe.stderr)
-    return ColmapInfo(exe, version, cuda, cgal)
+    rc, probe = _probe(exe, "delaunay_mesher", "-h")
+    return ColmapInfo(exe, version, cuda, parse_cgal(rc, probe))
+
+
+@functools.cache
+def _prctl():
+    # Resolved in the parent: dlopen in a forked child of a threaded process can deadlock.
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def child_preexec():
+    """preexec_fn for external tools: a SIGKILLed vole-mvs must not leave colmap running,
+    still writing into a stage folder that the next run has already started afresh.
+    Linux only (PR_SET_PDEATHSIG); elsewhere the child may outlive us."""
+    prctl = _prctl() if sys.platform.startswith("linux") else None
+    if prctl is None:
+        return None
+    pr_set_pdeathsig = 1
+
+    def die_with_parent() -> None:
+        prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+    return die_with_parent
+
+
+def last_line(tail: str) -> str:
+    """The most telling line of a tool's output for a one-line error: the last that says
+    something (COLMAP ends with glog 'Check failed' or '*** Check failure stack trace')."""
+    lines = [ln.strip() for ln in tail.splitlines() if ln.strip()]
+    for ln in reversed(lines):
+        if not ln.startswith(("***", "@ ", "#")) and not set(ln) <= set("=-*"):
+            return ln[-300:]
+    return lines[-1][-300:] if lines else "(no output)"
 
 
 def _fmt(value) -> str:
@@ -91,8 +153,13 @@ def run_colmap(command: str, options: dict, log_path: Path, *, tail_lines: int =
     with open(log_path, "w") as log:
         log.write("$ " + " ".join(argv) + "\n")
         log.flush()
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env=_env(), errors="replace")
+        try:
+            proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True, env=_env(), errors="replace",
+                                    preexec_fn=child_preexec())
+        except OSError as e:
+            raise ToolError(f"{exe} cannot be run ({e.strerror})", log=log_path,
+                            fix=INSTALL_HINT) from None
         assert proc.stdout is not None
         try:
             for line in proc.stdout:
@@ -107,6 +174,8 @@ def run_colmap(command: str, options: dict, log_path: Path, *, tail_lines: int =
         log.write(f"# exit {rc} after {seconds:.1f} s\n")
     if rc != 0:
         last = "\n".join(tail)
-        raise ToolError(f"colmap {command} failed with exit code {rc}; last lines:\n{last}",
-                        tail=last, log=log_path, fix="see the log for the full output")
+        how = f"was killed by signal {-rc}" if rc < 0 else f"failed with exit code {rc}"
+        raise ToolError(f"colmap {command} {how} (last output: {last_line(last)})",
+                        tail=last, log=log_path,
+                        fix="the full colmap output is in this log")
     return seconds

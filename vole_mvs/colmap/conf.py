@@ -9,13 +9,16 @@ from dataclasses import dataclass
 class SfmConf:
     max_image_size: int = 960
     """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image)."""
-    max_num_features: int = 4096
+    max_num_features: int = 2048
     """SIFT features per image."""
+    first_octave: int = 0
+    """SIFT first octave: -1 (COLMAP's default) doubles the image first, 5x slower here for
+    fine-scale features that a food capture at phone resolution does not need."""
     matcher: str = "ar_pairs"
     """ar_pairs (pairs chosen from AR poses, matches_importer) | sequential | exhaustive."""
     pair_max_angle_deg: float = 35.0
     """ar_pairs: largest angle between two views seen from the food for them to be matched."""
-    pair_max_neighbors: int = 12
+    pair_max_neighbors: int = 10
     """ar_pairs: at most this many partners per image (closest by angle)."""
     sequential_overlap: int = 10
     """sequential matcher: how many following frames each frame is matched with."""
@@ -46,11 +49,11 @@ class AlignConf:
 
 
 SFM_PRESETS = {
-    "fast": SfmConf(max_image_size=800, max_num_features=2048, pair_max_neighbors=10),
+    "fast": SfmConf(max_image_size=800, max_num_features=1536, pair_max_neighbors=8),
     "default": SfmConf(),
-    "accurate": SfmConf(max_image_size=1600, max_num_features=8192, pair_max_neighbors=20,
-                        fast_ba=False),
+    "accurate": SfmConf(max_image_size=1600, max_num_features=4096, first_octave=-1,
+                        pair_max_neighbors=16, fast_ba=False),
     # What a user would script with COLMAP's defaults: the baseline in benchmarks.
-    "colmap_default": SfmConf(max_image_size=3200, max_num_features=8192, matcher="sequential",
-                              fast_ba=False),
+    "colmap_default": SfmConf(max_image_size=3200, max_num_features=8192, first_octave=-1,
+                              matcher="sequential", fast_ba=False),
 }

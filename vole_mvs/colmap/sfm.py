@@ -76,6 +76,7 @@ def extract_features(db: Path, images: ImageSet, conf: SfmConf, log: Path) -> fl
         "SiftExtraction.num_threads": conf.num_threads,
         "SiftExtraction.max_image_size": conf.max_image_size,
         "SiftExtraction.max_num_features": conf.max_num_features,
+        "SiftExtraction.first_octave": conf.first_octave,
     }, log)
 
 
@@ -158,19 +159,6 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
                      "Mapper.ba_local_max_num_iterations": 20})
     run_colmap("mapper", opts, log)
     return largest_model(out)
-
-
-def final_bundle_adjust(model: Path, conf: SfmConf, out: Path, log: Path) -> Path:
-    """One global BA with intrinsics refined, after mapping with the cheaper schedule."""
-    out.mkdir(parents=True, exist_ok=True)
-    run_colmap("bundle_adjuster", {
-        "input_path": model, "output_path": out,
-        "BundleAdjustment.refine_focal_length": conf.refine_focal,
-        "BundleAdjustment.refine_principal_point": 0,
-        "BundleAdjustment.refine_extra_params": conf.refine_extra,
-        "BundleAdjustment.max_num_iterations": 50,
-    }, log)
-    return out
 
 
 def check_features(db: Path, n_images: int) -> dict:

@@ -18,12 +18,20 @@ without the weakly-supported-surface step):
 4. Min-cut → inside/outside per cell; the surface is the facets between the two labels.
 
 Support plane: the food stands on a table no camera sees from below, so nothing closes its
-underside. When a plane is given, points within ``plane_margin`` of it are dropped (table
-points the mask let through), points are added on the plane over the food's footprint (the
-projection of the food points, closed morphologically and shrunk a little), cells under the
-plane are forced outside and cells resting on the footprint get an inside bias. The cut then
-closes the mesh with a flat bottom exactly on the plane, while rays that pass under an
-overhang still carve it out.
+underside. When a plane is given, points within ``plane_margin`` of it are taken for table
+points (the masks let some through), points are added on the plane over the food's
+footprint (the projection of the food points, closed morphologically and shrunk a little),
+cells made only of plane points are forced outside and cells resting on the footprint get an
+inside prior. Hull facets on the plane cost nothing to cut. The cut then closes the mesh with
+a flat bottom exactly on the plane.
+
+What lies under an overhang (the underside of a ball near its contact) is seen by no ray to
+a food point; only rays to the *table* under it show that it is empty. Table points passed
+as ``support`` are added on the plane near the footprint, and the rays to them carve free
+space like any other (they get no inside vote: behind them is the table). Measured on a
+ball, a dome, a box and a torus standing on the table (16 views at 18°/40° elevation,
+0.5 mm noise): +0.14, −0.19, +0.06, +2.6 % volume with support; +5.0, −0.10, +0.05, +5.4 %
+without (the undercuts filled, as a visual hull would).
 
 After the cut: non-manifold edges are repaired by relabelling the cells around them,
 non-manifold vertices are split (one copy per fan of faces, as OpenMVS's FixNonManifold),
@@ -104,17 +112,23 @@ class MeshSettings:
     """The footprint is shrunk by this many cells so the added plane points stay inside the
     food's outline instead of sticking out past its foot."""
 
-    support_reach: float = 0.5
+    support_reach: float = 0.1
     """Table points (``support`` and food points within ``plane_margin``) farther than this
-    fraction of the food's footprint diameter from the food are ignored."""
+    fraction of the food's footprint diameter from the food's footprint are ignored: the
+    rays that carve undercuts start under or right next to the food, and the farther ones
+    only grow the hull that every ray walks through (0.1 and 0.5 gave the same volumes
+    within 0.05 %, at half the walking time)."""
 
     support_weight: float = 1.0
     """Weight of a ray to a table point, in units of α."""
 
-    plane_inside_weight: float = 0.1
-    """Inside (sink) capacity, in units of α, of every cell standing on a footprint facet.
-    Where the food rests on the table no ray enters these cells and any positive value closes
-    the bottom; under an overhang the rays that pass below it outvote it."""
+    plane_inside_weight: float | None = None
+    """Inside (sink) capacity, in units of α, of every cell standing on a footprint facet: the
+    prior that the footprint is food. None: 1.0 when ``support`` points are given, 0.1
+    otherwise. With table points their rays carve the undercuts and a firm prior keeps the
+    foot on the table (0.1 lets a ball's foot be carved: −1.6 %); without them nothing
+    carves under an overhang and a weak prior lets the smoothness term round it off (1.0
+    without support: ball +12 %). Volumes for the shapes in the module notes."""
 
     max_walk_steps: int = 4096
     """Ray walks still unfinished after this many cells are dropped (a guard against cycling
@@ -139,6 +153,7 @@ class MeshStats:
     inside_cells: int = 0
     sigma: float = 0.0
     nonmanifold_edges_fixed: int = 0
+    nonmanifold_edges_left: int = 0
     vertices_split: int = 0
     components_dropped: int = 0
     seconds: dict | None = None
@@ -402,6 +417,7 @@ def _surface_faces(tri: Delaunay, inside: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def _edge_keys(F: np.ndarray, n_vertices: int) -> np.ndarray:
+    F = F.astype(np.int64, copy=False)  # a * n + b overflows int32 past ~46k vertices
     e = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1).reshape(-1, 2)
     e.sort(axis=1)
     return e[:, 0] * n_vertices + e[:, 1]
@@ -509,17 +525,24 @@ def closed_surface(
         if bad.size == 0:
             break
         if it == st.repair_iterations:
-            raise ReconstructionError(
-                f"{bad.size} non-manifold edges remain after {it} repair rounds",
-                fix="increase MeshSettings.quality_weight or repair_iterations",
-            )
+            # Relabelling can oscillate next to cells pinned outside; the few edges left are
+            # cut apart by the refinement's non-manifold repair and the hole closing after it.
+            log.warning("%d non-manifold edges remain after %d repair rounds", bad.size, it)
+            if stats is not None:
+                stats.nonmanifold_edges_left = int(bad.size)
+            break
         fixed += bad.size
         cells, keys = _cells_on_edges(S, bad, nv)
-        # Fill the gaps around a pinched edge (the cells there are tiny, next to the surface);
-        # where a cell around it must stay outside, carve the edge's cells out instead.
-        carve = np.isin(keys, np.unique(keys[pinned[cells]]))
-        inside[cells[~carve]] = True
-        inside[cells[carve]] = False
+        if it < st.repair_iterations // 2:
+            # Fill the gaps around a pinched edge (the cells there are tiny, next to the
+            # surface); where a cell around it must stay outside, carve the edge's cells out.
+            carve = np.isin(keys, np.unique(keys[pinned[cells]]))
+            inside[cells[~carve]] = True
+            inside[cells[carve]] = False
+        else:
+            # Filling and carving can undo each other next to pinned cells (slivers on the
+            # support plane): fill every cell around what is left; they are slivers.
+            inside[cells] = True
     if F.shape[0] == 0:
         raise ReconstructionError(
             "the graph cut labelled no tetrahedron inside: the rays carve away every point",
@@ -579,10 +602,10 @@ def graphcut_mesh(
     (normal towards the cameras), or None for an object seen from all around.
 
     ``support``: optional ``(points (M, 3), visibility)`` of table points around the food
-    (e.g. the support-plane inliers), used with ``plane`` only. They are not meshed: the
-    rays to them carve the free space under the food's overhangs, which no ray to a food
-    point crosses (a ball on a table: +9 % volume without them, +2 % with). Food points
-    within ``plane_margin`` of the plane are treated the same way.
+    (e.g. the support-plane inliers, in any visibility form), used with ``plane`` only. They
+    are not meshed: the rays to them carve the free space under the food's overhangs, which
+    no ray to a food point crosses (a ball on a table: +5 % volume without them, +0.1 %
+    with). Food points within ``plane_margin`` of the plane are treated the same way.
 
     ``stats``, when given, is filled with counts and per-stage seconds. Raises
     ReconstructionError when the points or their visibility cannot produce a closed surface.
@@ -658,10 +681,18 @@ def graphcut_mesh(
             near = cKDTree(food_uv).query(Y @ E.T, distance_upper_bound=reach)[0] <= reach
             if grid.shape[0]:
                 near &= cKDTree(grid).query(plane.project(Y))[0] > 0.25 * spacing
-            Y, (pj, vj) = plane.project(Y[near]), _subset_rays(near, pj, vj)
             seen = np.zeros(Y.shape[0], dtype=bool)
             seen[pj] = True
-            Y, (pj, vj) = Y[seen], _subset_rays(seen, pj, vj)
+            near &= seen
+            # At most one table point per footprint cell: denser ones only add thin cells
+            # that every grazing ray has to cross.
+            cell = np.floor((Y @ E.T) / spacing).astype(np.int64)
+            key = (cell[:, 0] - cell[:, 0].min()) * (np.ptp(cell[:, 1]) + 1) + cell[:, 1]
+            order = np.flatnonzero(near)
+            first = order[np.unique(key[order], return_index=True)[1]]
+            near = np.zeros_like(near)
+            near[first] = True
+            Y, (pj, vj) = plane.project(Y[near]), _subset_rays(near, pj, vj)
         info.support_points = Y.shape[0]
         info.support_rays = int(pj.size)
     else:
@@ -779,7 +810,10 @@ def graphcut_mesh(
         # The bias goes to cells standing on the footprint grid only: table points outside
         # it mark where the food is not.
         on_grid = ((S >= n) & (S < n + n_grid)).sum(axis=1) == 3
-        snk[on_grid & ~hard_out] += st.plane_inside_weight * alpha
+        w_fp = st.plane_inside_weight
+        if w_fp is None:
+            w_fp = 1.0 if support is not None else 0.1
+        snk[on_grid & ~hard_out] += w_fp * alpha
     if centres.shape[0]:
         cam = tri.find_simplex(centres)
         hard_out[cam[cam >= 0]] = True

@@ -1,0 +1,342 @@
+"""Optional OpenMVS back end (`--mvs openmvs`): InterfaceCOLMAP → DensifyPointCloud →
+ReconstructMesh → RefineMesh on our metric, undistorted views; the mesh comes back for our
+own refinement and volume.
+
+Inputs are written the way the OpenMVS tools read them (apps/InterfaceCOLMAP.cpp):
+- ``colmap/sparse/{cameras,images,points3D}.txt``: COLMAP's text model, PINHOLE cameras only
+  (the only model InterfaceCOLMAP imports), the views' world-to-camera poses in metres, and
+  every sparse point with its track (DensifyPointCloud refuses an empty point cloud and
+  picks neighbour views from the tracks);
+- ``colmap/images/<stem>.png``: the undistorted working-resolution images (lossless, so
+  OpenMVS sees the pixels our own stages see);
+- ``masks/<stem>.mask.png``: OpenMVS's mask naming (the extension *replaced* by
+  ``.mask.png``); the food labels kept, background 0, which ``--ignore-mask-label 0`` skips.
+
+Every tool runs from an argv list (never a shell), with its output in OUT/logs/<tool>.log and
+failures raised as ToolError carrying the last lines, like vole_mvs.colmap.binary.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..colmap.binary import child_preexec, last_line
+from ..errors import ReconstructionError, ToolError
+from .views import View
+
+TOOLS = ("InterfaceCOLMAP", "DensifyPointCloud", "ReconstructMesh", "RefineMesh")
+INSTALL_HINT = ("build OpenMVS (github.com/cdcseacave/openMVS, see its BUILD.md) and put its "
+                "bin/ folder on PATH or set VOLE_OPENMVS_BIN=/path/to/openMVS/bin; or drop "
+                "--mvs openmvs to use the built-in MVS")
+
+
+@dataclass(frozen=True)
+class OpenMVSSettings:
+    resolution_level: int = 0
+    """DensifyPointCloud --resolution-level: halvings of the images first. Our views are
+    already at the working size, so none by default."""
+    max_resolution: int = 512
+    """DensifyPointCloud --max-resolution: longest image side depth maps are computed at."""
+    number_views: int = 5
+    """DensifyPointCloud --number-views: neighbour views per depth map."""
+    number_views_fuse: int = 3
+    """DensifyPointCloud --number-views-fuse: views that must agree on a fused point."""
+    close_holes: int = 50
+    """ReconstructMesh --close-holes: largest hole (edges) closed."""
+    smooth: int = 5
+    """ReconstructMesh --smooth: smoothing iterations."""
+    refine: bool = True
+    """Run RefineMesh (photometric refinement) on the graph-cut mesh."""
+    refine_resolution_level: int = 0
+    """RefineMesh --resolution-level."""
+    max_threads: int = 0
+    """--max-threads of every tool (0 = all cores)."""
+
+
+def find_openmvs() -> dict[str, str | None]:
+    """Path of each tool (None where absent): in $VOLE_OPENMVS_BIN when set, else on PATH."""
+    where = os.environ.get("VOLE_OPENMVS_BIN")
+    return {t: shutil.which(t, path=where) if where else shutil.which(t) for t in TOOLS}
+
+
+def require_openmvs() -> dict[str, str]:
+    """All four tools, or a ToolError naming the missing ones and how to install them."""
+    found = find_openmvs()
+    missing = [t for t, p in found.items() if p is None]
+    if missing:
+        where = os.environ.get("VOLE_OPENMVS_BIN")
+        place = f"in VOLE_OPENMVS_BIN={where}" if where else "on PATH"
+        raise ToolError(f"OpenMVS {', '.join(missing)} not found {place}", fix=INSTALL_HINT)
+    return {t: str(p) for t, p in found.items()}
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def image_stem(i: int, view: View) -> str:
+    """A file stem unique per view (frame names may repeat across folders) and sorted."""
+    return f"{i:04d}_{Path(view.name).stem}"
+
+
+def _quat_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (COLMAP's convention)."""
+    m = np.asarray(R, float)
+    tr = np.trace(m)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(m)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+        q = [0.0, 0.0, 0.0, 0.0]
+        q[0] = (m[k, j] - m[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (m[j, i] + m[i, j]) / s
+        q[1 + k] = (m[k, i] + m[i, k]) / s
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def write_colmap_workspace(views: Sequence[View], points: np.ndarray,
+                           tracks: Sequence[np.ndarray], out: Path,
+                           colors: np.ndarray | None = None) -> Path:
+    """COLMAP text model + undistorted images under `out` for `InterfaceCOLMAP -i out`.
+
+    `tracks[p]` lists indices into `views` of the views that observe point p (a SparseModel's
+    tracks remapped to the view list). Observations are the points projected with each view,
+    so they are exact for the working-resolution images written here. Points seen by fewer
+    than two views, or behind/outside every listed view, are left out: InterfaceCOLMAP stops
+    reading points3D.txt at a point without a track.
+    """
+    sparse, images = out / "sparse", out / "images"
+    sparse.mkdir(parents=True, exist_ok=True)
+    images.mkdir(parents=True, exist_ok=True)
+    P = np.asarray(points, float).reshape(-1, 3)
+    cols = (np.full((len(P), 3), 128, np.uint8) if colors is None
+            else np.asarray(colors, np.uint8).reshape(-1, 3))
+
+    obs: list[list[tuple[float, float, int]]] = [[] for _ in views]
+    point_tracks: list[list[tuple[int, int]]] = []
+    kept: list[int] = []
+    for p, track in enumerate(tracks):
+        elems = []
+        for vi in np.asarray(track, int):
+            v = views[vi]
+            uv, z = v.project(P[p:p + 1])
+            u, w = float(uv[0, 0]), float(uv[0, 1])
+            if not (z[0] > 0 and 0 <= u < v.width and 0 <= w < v.height):
+                continue
+            elems.append((int(vi), u, w))
+        if len(elems) < 2:
+            continue
+        pid = len(kept) + 1
+        kept.append(p)
+        pt = []
+        for vi, u, w in elems:
+            pt.append((vi + 1, len(obs[vi])))
+            obs[vi].append((u, w, pid))
+        point_tracks.append(pt)
+
+    cam_lines, img_lines = [], []
+    for i, v in enumerate(views):
+        K = v.K
+        cam_lines.append(f"{i + 1} PINHOLE {v.width} {v.height} {K[0, 0]!r} {K[1, 1]!r} "
+                         f"{K[0, 2]!r} {K[1, 2]!r}")
+        name = f"{image_stem(i, v)}.png"
+        q, t = _quat_wxyz(v.R), np.asarray(v.t, float).reshape(3)
+        img_lines.append(f"{i + 1} {' '.join(repr(float(x)) for x in q)} "
+                         f"{' '.join(repr(float(x)) for x in t)} {i + 1} {name}")
+        img_lines.append(" ".join(f"{u!r} {w!r} {pid}" for u, w, pid in obs[i]))
+        if v.image is None:
+            raise ReconstructionError(f"view {v.name} has no image to hand to OpenMVS",
+                                      fix="build the views with their images loaded")
+        cv2.imwrite(str(images / name), cv2.cvtColor(v.image, cv2.COLOR_RGB2BGR))
+
+    pts_lines = []
+    for pid, (p, pt) in enumerate(zip(kept, point_tracks, strict=True), start=1):
+        x, y, z = P[p]
+        r, g, b = (int(c) for c in cols[p])
+        track = " ".join(f"{iid} {k}" for iid, k in pt)
+        pts_lines.append(f"{pid} {x!r} {y!r} {z!r} {r} {g} {b} 0 {track}")
+
+    (sparse / "cameras.txt").write_text(
+        "# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n" + "\n".join(cam_lines) + "\n")
+    (sparse / "images.txt").write_text(
+        "# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n# POINTS2D[] as (X, Y, "
+        "POINT3D_ID)\n" + "\n".join(img_lines) + "\n")
+    (sparse / "points3D.txt").write_text(
+        "# POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
+        + "\n".join(pts_lines) + ("\n" if pts_lines else ""))
+    if not kept:
+        raise ReconstructionError("no sparse point is seen by two views: OpenMVS has nothing "
+                                  "to start from", path=sparse / "points3D.txt",
+                                  fix="use the built-in MVS (drop --mvs openmvs)")
+    return out
+
+
+def write_masks(views: Sequence[View], out: Path) -> list[Path]:
+    """`<stem>.mask.png` per view for `DensifyPointCloud --mask-path out --ignore-mask-label 0`:
+    the label image as is (food items 1, 2, ...; background 0). A view without a mask gets
+    an all-ones mask: it then contributes everything it sees rather than nothing."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, v in enumerate(views):
+        m = (np.ones((v.height, v.width), np.uint8) if v.mask is None
+             else np.asarray(v.mask, np.uint8))
+        if m.shape != (v.height, v.width):
+            raise ReconstructionError(f"mask of view {v.name} is {m.shape[1]}x{m.shape[0]}, "
+                                      f"its image {v.width}x{v.height}",
+                                      fix="build masks and images at the same working size")
+        p = out / f"{image_stem(i, v)}.mask.png"
+        if not cv2.imwrite(str(p), m):
+            raise ToolError(f"cannot write {p}", fix="check the free disk space")
+        paths.append(p)
+    return paths
+
+
+# --------------------------------------------------------------------------- argv
+
+
+def interface_argv(tools: dict[str, str], colmap_dir: Path, scene_mvs: Path,
+                   s: OpenMVSSettings) -> list[str]:
+    return [tools["InterfaceCOLMAP"], "-i", f"{colmap_dir}{os.sep}", "-o", str(scene_mvs),
+            "--image-folder", f"{colmap_dir / 'images'}{os.sep}",
+            "-w", str(scene_mvs.parent), "--max-threads", str(s.max_threads)]
+
+
+def densify_argv(tools: dict[str, str], scene_mvs: Path, dense_mvs: Path,
+                 mask_dir: Path | None, s: OpenMVSSettings) -> list[str]:
+    argv = [tools["DensifyPointCloud"], "-i", str(scene_mvs), "-o", str(dense_mvs),
+            "-w", str(dense_mvs.parent),
+            "--resolution-level", str(s.resolution_level),
+            "--max-resolution", str(s.max_resolution),
+            # its default 640 would override a smaller --max-resolution
+            "--min-resolution", str(min(640, s.max_resolution)),
+            "--number-views", str(s.number_views),
+            "--number-views-fuse", str(s.number_views_fuse),
+            "--max-threads", str(s.max_threads)]
+    if mask_dir is not None:
+        argv += ["--mask-path", f"{mask_dir}{os.sep}", "--ignore-mask-label", "0"]
+    return argv
+
+
+def reconstruct_argv(tools: dict[str, str], dense_mvs: Path, mesh_mvs: Path,
+                     s: OpenMVSSettings) -> list[str]:
+    return [tools["ReconstructMesh"], "-i", str(dense_mvs),
+            "-p", str(dense_mvs.with_suffix(".ply")), "-o", str(mesh_mvs),
+            "-w", str(mesh_mvs.parent),
+            "--close-holes", str(s.close_holes), "--smooth", str(s.smooth),
+            "--max-threads", str(s.max_threads)]
+
+
+def refine_argv(tools: dict[str, str], dense_mvs: Path, mesh_ply: Path, refined_mvs: Path,
+                s: OpenMVSSettings) -> list[str]:
+    return [tools["RefineMesh"], "-i", str(dense_mvs), "-m", str(mesh_ply),
+            "-o", str(refined_mvs), "-w", str(refined_mvs.parent),
+            "--resolution-level", str(s.refine_resolution_level),
+            "--max-threads", str(s.max_threads)]
+
+
+# --------------------------------------------------------------------------- running
+
+
+def run_tool(argv: list[str], log_path: Path, *, cwd: Path | None = None,
+             tail_lines: int = 30, timeout: float | None = None) -> float:
+    """Run one OpenMVS tool, its output into `log_path`; ToolError with the tail on failure."""
+    name = Path(argv[0]).name
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    tail: deque[str] = deque(maxlen=tail_lines)
+    t0 = time.perf_counter()
+    with open(log_path, "w") as log:
+        log.write("$ " + " ".join(argv) + "\n")
+        log.flush()
+        try:
+            proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True, errors="replace", cwd=cwd,
+                                    preexec_fn=child_preexec())
+        except OSError as e:
+            raise ToolError(f"{argv[0]} cannot be run ({e.strerror})", log=log_path,
+                            fix=INSTALL_HINT) from None
+        assert proc.stdout is not None
+        try:
+            for line in proc.stdout:
+                log.write(line)
+                tail.append(line.rstrip())
+            rc = proc.wait(timeout=timeout)
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        seconds = time.perf_counter() - t0
+        log.write(f"# exit {rc} after {seconds:.1f} s\n")
+    if rc != 0:
+        last = "\n".join(tail)
+        how = f"was killed by signal {-rc}" if rc < 0 else f"failed with exit code {rc}"
+        raise ToolError(f"OpenMVS {name} {how} (last output: {last_line(last)})", tail=last,
+                        log=log_path, fix="the full output is in this log")
+    return seconds
+
+
+def read_mesh(path: Path):
+    """The mesh OpenMVS wrote (PLY, world metres) as a trimesh, unprocessed."""
+    import trimesh
+
+    if not path.is_file() or path.stat().st_size == 0:
+        raise ToolError("OpenMVS wrote no mesh here", log=path,
+                        fix="see logs/ReconstructMesh.log and logs/RefineMesh.log")
+    mesh = trimesh.load(path, process=False, force="mesh")
+    if len(mesh.faces) == 0:
+        raise ReconstructionError("the OpenMVS mesh is empty", path=path,
+                                  fix="check the masks and logs/DensifyPointCloud.log")
+    return mesh
+
+
+def view_tracks(model, views: Sequence[View]) -> list[np.ndarray]:
+    """A SparseModel's tracks (indices into model.image_names) as indices into `views`."""
+    index = {v.name: i for i, v in enumerate(views)}
+    remap = np.array([index.get(n, -1) for n in model.image_names], int)
+    out = []
+    for t in model.tracks:
+        r = remap[np.asarray(t, int)] if len(t) else np.zeros(0, int)
+        out.append(r[r >= 0])
+    return out
+
+
+def reconstruct(model, views: Sequence[View], work: Path, logs: Path,
+                settings: OpenMVSSettings | None = None) -> tuple[object, dict]:
+    """Run the four tools in `work` (a stage's .partial folder); the refined (or, without
+    RefineMesh, the graph-cut) mesh and seconds per tool. `model` is the metric SparseModel
+    the views were built from."""
+    s = settings or OpenMVSSettings()
+    tools = require_openmvs()
+    colmap_dir = write_colmap_workspace(views, model.points, view_tracks(model, views),
+                                        work / "colmap", colors=model.colors)
+    masked = any(v.mask is not None for v in views)
+    mask_dir = work / "masks" if masked else None
+    if mask_dir is not None:
+        write_masks(views, mask_dir)
+    scene, dense = work / "scene.mvs", work / "scene_dense.mvs"
+    mesh_mvs, refined = work / "scene_mesh.mvs", work / "scene_mesh_refine.mvs"
+    steps = [("InterfaceCOLMAP", interface_argv(tools, colmap_dir, scene, s)),
+             ("DensifyPointCloud", densify_argv(tools, scene, dense, mask_dir, s)),
+             ("ReconstructMesh", reconstruct_argv(tools, dense, mesh_mvs, s))]
+    if s.refine:
+        steps.append(("RefineMesh", refine_argv(tools, dense, mesh_mvs.with_suffix(".ply"),
+                                                refined, s)))
+    seconds = {}
+    for name, argv in steps:
+        seconds[name] = round(run_tool(argv, logs / f"{name}.log", cwd=work), 2)
+    final = (refined if s.refine else mesh_mvs).with_suffix(".ply")
+    return read_mesh(final), seconds
