@@ -59,8 +59,8 @@ def rasterise(view: View, balls) -> np.ndarray:
         u0, u1 = int(max(cu - half, 0)), int(min(cu + half + 1, W))
         v0, v1 = int(max(cv - half, 0)), int(min(cv + half + 1, H))
         v, u = np.mgrid[v0:v1, u0:u1]
-        # Rays through pixel centres (pixel (i, j) covers [j, j+1) x [i, i+1)).
-        pix = np.stack([u + 0.5, v + 0.5, np.ones_like(u, dtype=float)], axis=-1)
+        # Rays through pixel centres: View.K puts the centre of pixel (i, j) at (j, i).
+        pix = np.stack([u, v, np.ones_like(u, dtype=float)], axis=-1)
         d = pix.reshape(-1, 3) @ Kinv.T @ view.R
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         oc = C - centre

@@ -84,6 +84,8 @@ class AutoMaskSettings:
     hull_core_px: int = 0
     """Round 2: the hull silhouette eroded by this is fixed to the food (0 = off: a hull
     fills holes and concavities no silhouette shows)."""
+    strict_final: bool = True
+    """Finish with `_strict_hull` instead of the tolerant hull's silhouettes."""
     threads: int = 2
 
 
@@ -529,9 +531,11 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
                     fix="provide masks (masks/<stem>.png), or capture the food on a plain, "
                         "contrasting table") from None
             rounds_used = rnd + 1
-        hulls.append(hull)
         with ThreadPoolExecutor(s.threads) as ex:
             sils = list(ex.map(lambda v, _h=hull: silhouette(_h.mesh, v), views))
+        if s.strict_final:
+            hull, sils = _strict_hull(views, per_view, sils, plane, s)
+        hulls.append(hull)
         ious.append(float(np.mean([_iou(a > 0, b > 0) for a, b in
                                    zip(per_view, sils, strict=True)])))
         for m, sil in zip(masks, sils, strict=True):
@@ -560,6 +564,28 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
             "seconds": round(time.perf_counter() - t0, 2),
             "folder": str(ws.root / "automask")}
     return out, n_items, info
+
+
+def _strict_hull(views, per_view, sils, plane, s: AutoMaskSettings):
+    """The hull of the GrabCut masks with their outliers mended, every view agreeing.
+
+    The tolerant hull sits where the tenth-percentile view puts the outline, so it keeps
+    the outward half-pixel every colour segmentation has at a blurred edge (about +2 % of
+    volume). Here each mask loses what the tolerant hull carved (another view's evidence)
+    and gains only thick pieces it missed that the hull keeps (a failed segmentation), then
+    every view must agree.
+    """
+    opened = []
+    k3 = np.ones((3, 3), np.uint8)
+    for m, S in zip(per_view, sils, strict=True):
+        missed = cv2.morphologyEx(((S > 0) & (m == 0)).astype(np.uint8), cv2.MORPH_OPEN, k3)
+        opened.append((((m > 0) & (S > 0)) | (missed > 0)).astype(np.uint8))
+    probe = [replace(v, mask=m) for v, m in zip(views, opened, strict=True)]
+    hull = carve_visual_hull(probe, label=1, plane=plane,
+                             settings=replace(s.hull, min_fraction=1.0))
+    with ThreadPoolExecutor(s.threads) as ex:
+        sils = list(ex.map(lambda v: silhouette(hull.mesh, v), views))
+    return hull, sils
 
 
 def _write_pngs(ws, views: list[View], n_items: int) -> None:

@@ -133,8 +133,9 @@ def mask_vote_stats(
         near = _grown(mask, edge_px) if edge_px > 0 else None
         mh, mw = mask.shape[:2]
         uv, z = view.project(X)
-        u = uv[:, 0] * (mw / view.width)
-        v = uv[:, 1] * (mh / view.height)
+        # View.K puts pixel centres at integers: pixel c covers [c - 0.5, c + 0.5).
+        u = (uv[:, 0] + 0.5) * (mw / view.width)
+        v = (uv[:, 1] + 0.5) * (mh / view.height)
         ok = finite & (z > 0) & (u >= 0) & (u < mw) & (v >= 0) & (v < mh)
         idx = np.flatnonzero(ok)
         seen[idx] += 1

@@ -53,10 +53,12 @@ def build_views(model: SparseModel, scene: Scene, names_by_frame: list[str], *, 
         if cam_id not in maps:
             cam = model.cameras[cam_id]
             K, dist = camera_matrix_and_dist(cam)
+            # COLMAP puts pixel centres at +0.5; OpenCV (and every View user) at integers.
+            K[0, 2] -= 0.5
+            K[1, 2] -= 0.5
             w, h, s = working_size(cam.width, cam.height, max_size)
             Kn = K.copy()
             Kn[:2] *= s
-            # pixel centres: (u + 0.5) scales, not u
             Kn[0, 2] = (K[0, 2] + 0.5) * s - 0.5
             Kn[1, 2] = (K[1, 2] + 0.5) * s - 0.5
             if np.any(dist != 0):

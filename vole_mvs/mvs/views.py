@@ -13,7 +13,9 @@ class View:
 
     name: str
     K: np.ndarray
-    """3x3 pinhole matrix of `image` (undistorted, at the working resolution)."""
+    """3x3 pinhole matrix of `image` (undistorted, at the working resolution), in OpenCV's
+    pixel convention: the centre of pixel (row r, column c) is at (c, r) — COLMAP's is at
+    (c + 0.5, r + 0.5), so a COLMAP principal point is 0.5 px larger."""
     R: np.ndarray
     """3x3 world-to-camera rotation (COLMAP/OpenCV axes: x right, y down, z forward)."""
     t: np.ndarray

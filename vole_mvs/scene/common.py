@@ -148,15 +148,23 @@ def frame_from_c2w(name: str, image: Path, c2w_cv: np.ndarray, **kw) -> Frame:
 
 def image_size(path: Path) -> tuple[int, int]:
     """(width, height) from the image header, without decoding the pixels."""
+    fix = "re-export the frame or remove it from the capture"
     try:
+        if path.stat().st_size == 0:
+            # the same words as validate_scene, which would have said it a moment later
+            raise InputError("image is empty (0 bytes)", path=path, fix=fix)
         with Image.open(path) as im:
             return im.size
     except FileNotFoundError:
         raise InputError("image not found", path=path,
                          fix="restore the image or remove it from the capture") from None
-    except (UnidentifiedImageError, OSError) as e:
-        raise InputError(f"is not a readable image ({e})", path=path,
-                         fix="re-export the frame or remove it from the capture") from None
+    except UnidentifiedImageError:
+        # PIL's own message repeats the path, already at the start of the line
+        raise InputError("is not a readable image (unknown format, or the file is cut short)",
+                         path=path, fix=fix) from None
+    except OSError as e:
+        raise InputError(f"is not a readable image ({e.strerror or e})", path=path,
+                         fix=fix) from None
 
 
 def fit_intrinsics(intr: Intrinsics, width: int, height: int, path: Path,

@@ -1,0 +1,1 @@
+"""Benchmarks of vole-mvs: `python -m benchmarks.run --suite quick|standard|...` (see README.md)."""
