@@ -5,8 +5,8 @@ first_octave -1, sequential_matcher, mapper), `model_aligner` to the AR camera c
 the sparse points kept where the masks say food, normals by PCA oriented towards the
 cameras that saw each point, `poisson_mesher`, and trimesh's volume. Where the Poisson mesh
 is open (it is trimmed where the points end, the food's underside is never seen) the volume
-is taken after trimesh's fill_holes, else of the convex hull, as a user would; the record
-says which (`closed_by`).
+is taken after trimesh's fill_holes, else of the convex hull (of the points where trimming
+left no surface), as a user would; the record says which (`closed_by`).
 
 Run as a child (`python -m benchmarks.baseline_colmap ROOT WORK`, see `measure`) so its
 time and memory are measured like a `vole-mvs` run.
@@ -35,8 +35,9 @@ def _mask_reader(scene):
 
     paths = [f.mask_path for f in scene.frames]
     labels = infer_labels([p for p in paths if p is not None], scene.mask_invert)
-    return lambda i: None if paths[i] is None else labels.apply(read_mask_raw(paths[i])), \
-        labels.n_items
+    inv = scene.mask_invert
+    return (lambda i: None if paths[i] is None else labels.apply(read_mask_raw(paths[i], inv)),
+            labels.n_items)
 
 
 def pca_normals(pts: np.ndarray, towards: np.ndarray, k: int = NORMAL_K) -> np.ndarray:
@@ -53,18 +54,25 @@ def pca_normals(pts: np.ndarray, towards: np.ndarray, k: int = NORMAL_K) -> np.n
     return n
 
 
-def write_ply(path: Path, pts: np.ndarray, normals: np.ndarray) -> None:
+def write_ply(path: Path, pts: np.ndarray, normals: np.ndarray, colors: np.ndarray) -> None:
+    # colmap 3.8's PoissonRecon rejects a PLY without red/green/blue ("Failed to validate
+    # properties") yet exits 0, so the colours are not optional
     head = ("ply\nformat ascii 1.0\n"
             f"element vertex {len(pts)}\nproperty float x\nproperty float y\nproperty float z\n"
-            "property float nx\nproperty float ny\nproperty float nz\nend_header\n")
-    body = "\n".join(" ".join(f"{v:.7g}" for v in row) for row in np.hstack([pts, normals]))
-    path.write_text(head + body + "\n")
+            "property float nx\nproperty float ny\nproperty float nz\n"
+            "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+    rows = (" ".join(f"{v:.7g}" for v in p) + " " + " ".join(str(int(c)) for c in col)
+            for p, col in zip(np.hstack([pts, normals]), colors, strict=True))
+    path.write_text(head + "\n".join(rows) + "\n")
 
 
-def close_for_volume(mesh):
-    """(mesh, how): the largest piece, closed by fill_holes or replaced by its convex hull."""
+def close_for_volume(mesh, pts: np.ndarray):
+    """(mesh, how): the largest piece, closed by fill_holes or replaced by its convex hull;
+    the convex hull of the points when trimming left no surface at all."""
     import trimesh
 
+    if len(mesh.faces) == 0:
+        return trimesh.convex.convex_hull(pts), "convex_hull_of_points"
     parts = mesh.split(only_watertight=False)
     if len(parts):
         mesh = max(parts, key=lambda m: len(m.faces))
@@ -136,13 +144,16 @@ def pipeline(root: Path, work: Path) -> dict:
         pts = model.points[sel]
         seen_from = np.stack([cams[model.tracks[i]].mean(0) for i in sel])
         ply, mesh_path = work / f"points_{k}.ply", work / f"poisson_{k}.ply"
-        write_ply(ply, pts, pca_normals(pts, seen_from))
+        write_ply(ply, pts, pca_normals(pts, seen_from), model.colors[sel])
         run_colmap("poisson_mesher", {"input_path": ply, "output_path": mesh_path},
                    ws.log(f"poisson_mesher_{k}"))
+        if not mesh_path.exists():
+            item["failed"] = "poisson_mesher wrote no mesh (see its log)"
+            continue
         t_mesh += time.perf_counter() - t0
         t0 = time.perf_counter()
         raw = trimesh.load(mesh_path, force="mesh")
-        closed, how = close_for_volume(raw)
+        closed, how = close_for_volume(raw, pts)
         closed.export(work / f"mesh_{k}.ply")
         meshes.append(closed)
         item.update(volume_ml=abs(float(closed.volume)) * 1e6, closed_by=how,
@@ -153,8 +164,8 @@ def pipeline(root: Path, work: Path) -> dict:
     if meshes:
         trimesh.util.concatenate(meshes).export(work / "mesh.ply")
     vols = [it.get("volume_ml") for it in items]
-    return {"seconds": sec, "sfm_reused": info.get("reused", False),
-            "images_total": info["images_total"], "images_registered": info["images_registered"],
+    return {"seconds": sec, "images_total": info["images_total"],
+            "images_registered": info["images_registered"],
             "points_sparse": info["points_sparse"], "items": items,
             "volume_ml": None if None in vols else sum(vols),
             "closed_by": sorted({it.get("closed_by", "failed") for it in items}),
@@ -184,8 +195,10 @@ def measure(bs: BenchScene, work: Path, *, sfm_from: Path | None = None,
     rec.update(json.loads(res.read_text()))
     rec["sfm_reused"] = reused
     rec["error_pct"] = error_pct(rec["volume_ml"], rec["gt_volume_ml"])
-    if (work / "mesh.ply").exists():
+    try:
         rec["chamfer"] = chamfer_mm(work / "mesh.ply", bs.gt / "mesh.ply")
+    except (OSError, ValueError) as e:
+        rec["chamfer"] = {"error": str(e)}
     return rec
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import shutil
 import sys
 from dataclasses import dataclass
@@ -27,6 +28,8 @@ class BenchScene:
     name: str
     root: Path
     """Holds scene/ (the capture) and gt/ (the truth)."""
+    preset: str = ""
+    """The tools.render_scene.DEV_SUITE spec it was rendered from (before any changes)."""
 
     @property
     def scene(self) -> Path:
@@ -70,9 +73,11 @@ def scene(preset: str, **changes) -> BenchScene:
     if changes:
         name = f"{preset}-f{spec.frames}-{spec.width}x{spec.height}"
         root = DATA / "bench" / name
+    elif preset == "demo":
+        name, root = preset, DATA / "demo"  # where `make demo-scene` renders it
     else:
         name, root = preset, DATA / "suite" / preset
-    bs = BenchScene(name, root)
+    bs = BenchScene(name, root, preset)
     ok = (bs.scene / "scene.json").exists() and (bs.gt / "gt.json").exists()
     if not ok or bs.truth.get("spec") != _spec_json(spec):
         from tools.render_scene import render_capture
@@ -92,7 +97,11 @@ def fresh(path: Path) -> Path:
 def _last_error(log: Path) -> str:
     lines = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
     errs = [ln for ln in lines if "error" in ln.lower()]
-    return (errs or lines or ["(no output)"])[-1][-300:]
+    line = (errs or lines or ["(no output)"])[-1]
+    # "error: /long/workspace/path: message — fix": the message is what a table needs
+    line = re.sub(r"^error:\s*", "", line)
+    line = re.sub(r"^/\S+:\s", "", line)
+    return line[:200]
 
 
 def run_vole(bs: BenchScene, out: Path, *args: str, timeout: float = 3600) -> dict:

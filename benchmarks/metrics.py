@@ -56,21 +56,34 @@ def _load(path: Path):
     return m
 
 
+def _directed(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    from scipy.spatial import cKDTree
+
+    return (float(cKDTree(b).query(a, workers=1)[0].mean()) * 1000,
+            float(cKDTree(a).query(b, workers=1)[0].mean()) * 1000)
+
+
 def chamfer_mm(mesh_path: Path, gt_path: Path, n: int = 20000, seed: int = 0) -> dict:
     """Chamfer distance (mm) by n surface samples per mesh, nearest neighbours both ways.
 
-    Both meshes in metres, same world (the pipeline's AR world is the renderer's world).
-    `mean_mm` is the mean of the two directed means; `rec_to_gt_mm` measures what was
-    reconstructed where nothing is (accuracy), `gt_to_rec_mm` what is missing (completeness).
+    Both meshes in metres. `mean_mm` is the mean of the two directed means in the world the
+    mesh is in: the AR world, which the renderer's AR drift shifts by a few mm from the true
+    one, so it holds the metric registration error as well as the shape error.
+    `icp_mean_mm` is the same after a rigid ICP of the reconstruction onto the truth: the
+    shape error alone (`icp_shift_mm` is how far ICP moved it). `rec_to_gt_mm` measures
+    surface where there is none (accuracy), `gt_to_rec_mm` surface that is missing
+    (completeness).
     """
     import trimesh
-    from scipy.spatial import cKDTree
 
     rec, gt = _load(mesh_path), _load(gt_path)
     a, _ = trimesh.sample.sample_surface(rec, n, seed=seed)
     b, _ = trimesh.sample.sample_surface(gt, n, seed=seed + 1)
-    d_ab = cKDTree(b).query(a, workers=1)[0]
-    d_ba = cKDTree(a).query(b, workers=1)[0]
-    ab, ba = float(d_ab.mean()) * 1000, float(d_ba.mean()) * 1000
+    ab, ba = _directed(a, b)
+    m, moved, _ = trimesh.registration.icp(a, b, max_iterations=40, reflection=False,
+                                           scale=False)
+    iab, iba = _directed(moved, b)
     return {"mean_mm": (ab + ba) / 2, "rec_to_gt_mm": ab, "gt_to_rec_mm": ba,
-            "samples": n}
+            "icp_mean_mm": (iab + iba) / 2, "icp_rec_to_gt_mm": iab, "icp_gt_to_rec_mm": iba,
+            "icp_shift_mm": float(np.linalg.norm(m[:3, 3] + m[:3, :3] @ a.mean(0) - a.mean(0)))
+            * 1000, "samples": n}

@@ -10,9 +10,26 @@ import re
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
-PLOTS = HERE / "plots"
-README = HERE / "README.md"
+
+
+class Sink:
+    """Where a run's outputs go: README.md with plots/ beside it and results/ (JSON).
+
+    The default is benchmarks/ itself; smoke tests point it elsewhere so that they never
+    overwrite measured tables.
+    """
+
+    def __init__(self, readme: Path | None = None):
+        self.readme = Path(readme or HERE / "README.md").resolve()
+        self.plots = self.readme.parent / "plots"
+        self.results = self.readme.parent / "results"
+
+    def plot_path(self, name: str) -> Path:
+        self.plots.mkdir(parents=True, exist_ok=True)
+        return self.plots / f"{name}.png"
+
+    def link(self, path: Path, alt: str) -> str:
+        return f"![{alt}]({path.relative_to(self.readme.parent).as_posix()})"
 
 
 def cpu_model() -> str:
@@ -25,25 +42,38 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def _colmap_version() -> str:
+    try:
+        from vole_mvs.colmap.binary import colmap_info
+
+        return colmap_info().version
+    except Exception:  # noqa: BLE001 - a stamp must not fail a finished suite
+        return "unknown"
+
+
 def machine() -> dict:
     return {"platform": platform.platform(), "cpus": os.cpu_count(), "cpu_model": cpu_model(),
-            "python": platform.python_version(),
+            "python": platform.python_version(), "colmap": _colmap_version(),
+            # other work on the machine slows every number here: say how busy it was
+            "load_avg": [round(v, 2) for v in os.getloadavg()],
             "date": dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")}
 
 
 def stamp(m: dict) -> str:
+    load = m.get("load_avg")
+    busy = f", load average {load[1]:.1f} (5 min) when it ended" if load else ""
     return (f"_Measured {m['date']} on {m['cpu_model']}, {m['cpus']} CPUs, {m['platform']}, "
-            f"Python {m['python']}._")
+            f"Python {m['python']}{', COLMAP ' + m['colmap'] if 'colmap' in m else ''}{busy}._")
 
 
-def save(suite: str, data: dict) -> Path:
+def save(sink: Sink, suite: str, data: dict) -> Path:
     """results/<suite>-<timestamp>.json plus results/<suite>-latest.json."""
-    RESULTS.mkdir(parents=True, exist_ok=True)
+    sink.results.mkdir(parents=True, exist_ok=True)
     ts = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     text = json.dumps(data, indent=1, default=str) + "\n"
-    path = RESULTS / f"{suite}-{ts}.json"
+    path = sink.results / f"{suite}-{ts}.json"
     path.write_text(text)
-    (RESULTS / f"{suite}-latest.json").write_text(text)
+    (sink.results / f"{suite}-latest.json").write_text(text)
     return path
 
 
@@ -64,18 +94,35 @@ def pm(mean, std, nd: int = 2) -> str:
     return fmt(mean, nd) if not std else f"{mean:.{nd}f} ± {std:.{nd}f}"
 
 
+CHAMFER_HEAD = "Chamfer mm (ICP)"
+CHAMFER_NOTE = ("Chamfer: mean of the two directed mean distances between 20 000 surface samples "
+                "of the mesh and of the true mesh, in the AR world the mesh is in (holds the AR "
+                "registration offset), and in brackets after a rigid ICP onto the truth (the "
+                "shape error alone).")
+
+
+def chamfer_cell(recs: list[dict]) -> str:
+    """'AR-world (after ICP)' Chamfer means over runs, in mm."""
+    import numpy as np
+
+    ch = [r.get("chamfer", {}) for r in recs]
+    a = [c["mean_mm"] for c in ch if "mean_mm" in c]
+    b = [c["icp_mean_mm"] for c in ch if "icp_mean_mm" in c]
+    if not a:
+        return "–"
+    return f"{np.mean(a):.2f} ({np.mean(b):.2f})" if b else f"{np.mean(a):.2f}"
+
+
 def table(headers: list[str], rows: list[list]) -> str:
+    # a literal | would end the cell
+    headers = [h.replace("|", "\\|") for h in headers]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(c if isinstance(c, str) else fmt(c) for c in r) + " |"
               for r in rows]
     return "\n".join(lines)
 
 
-def plot_link(path: Path, alt: str) -> str:
-    return f"![{alt}]({path.relative_to(HERE).as_posix()})"
-
-
-def update_section(suite: str, body: str, readme: Path = README) -> None:
+def update_section(readme: Path, suite: str, body: str) -> None:
     """Replace the text between <!-- BEGIN:suite --> and <!-- END:suite --> (append if new)."""
     begin, end = f"<!-- BEGIN:{suite} -->", f"<!-- END:{suite} -->"
     block = f"{begin}\n{body.strip()}\n{end}"

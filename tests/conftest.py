@@ -75,4 +75,8 @@ def good_run(capture, tmp_path_factory) -> GoodRun:
     out = tmp_path_factory.mktemp("good") / "out"
     p = run_vole("reconstruct", capture, "--out", out, "--json")
     assert p.returncode == 0, p.stderr
-    return GoodRun(capture, out, json.loads(p.stdout), p.stdout, p.stderr)
+    try:
+        report = json.loads(p.stdout)
+    except json.JSONDecodeError as e:
+        raise AssertionError(f"--json printed more than JSON ({e}): {p.stdout[:2000]!r}") from None
+    return GoodRun(capture, out, report, p.stdout, p.stderr)

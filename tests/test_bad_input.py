@@ -338,6 +338,18 @@ def test_colmap_registers_nothing(prior, tmp_path, kind):
             text="no image pair survived geometric verification")
 
 
+@pytest.mark.slow
+def test_colmap_registers_too_few(capture, prior, tmp_path):
+    # only frames 0-4 show the scene; 5 frames can never make the 6 registrations needed
+    out, _ = prior
+    s = scene_copy(capture, tmp_path)
+    rng = np.random.default_rng(1)
+    for p in images(s)[5:]:
+        cv2.imwrite(str(p), rng.integers(0, 256, (300, 400, 3), np.uint8))
+    bad_run(s, out, code=ReconstructionError.exit_code, where=out,
+            text="COLMAP registered only")
+
+
 def test_colmap_missing_is_a_tool_error(good_run, prior):
     out, before = prior
     # another preset needs a new sfm stage, so colmap must run

@@ -305,3 +305,13 @@ def test_table_points_carve_the_undercut_of_a_ball():
     # (measured: +1.7 % here, +5 % with 9k points).
     filled = graphcut_mesh(P, vis, views, plane=plane)
     assert filled.volume > mesh.volume
+
+
+def test_large_clouds_stay_watertight():
+    """Vertex indices past 46341 overflow int32 edge keys (a * n + b): a regression test."""
+    rng = np.random.default_rng(5)
+    P, N = sphere(rng, 52000, 0.05)
+    views = ring(12, 0.3, (0.1, -0.1))
+    mesh = graphcut_mesh(P, front_visibility(P, N, views), views, settings=MeshSettings())
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert abs(mesh.volume / (4 / 3 * np.pi * 0.05**3) - 1) < 0.02

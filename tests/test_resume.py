@@ -111,24 +111,34 @@ def test_killed_ten_times_then_resumed_gives_the_same_volume(good_run, tmp_path)
     assert not (out / "run.lock").exists()
 
 
-@pytest.mark.slow
 def test_killing_vole_mvs_kills_its_colmap(capture, tmp_path):
+    """A SIGKILLed run takes its colmap with it. The stand-in colmap says one line and then
+    sits silent, as the real one does for minutes in a large bundle adjustment: without
+    PR_SET_PDEATHSIG nothing would stop it (a chatty colmap would at least die of SIGPIPE
+    on its next line), and it would go on writing into the stage folder that the next run
+    has already restarted."""
+    fake = tmp_path / "colmap"
+    fake.write_text("#!/bin/sh\necho 'Feature extraction'\nexec sleep 120\n")
+    fake.chmod(0o755)
     out = tmp_path / "out"
     p = subprocess.Popen([str(VOLE), "reconstruct", str(capture), "--out", str(out), "--quiet"],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=vole_env())
-    colmap = []
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         env=vole_env(VOLE_COLMAP_BIN=str(fake)))
+    child = []
     deadline = time.monotonic() + 60
-    while not colmap and time.monotonic() < deadline and p.poll() is None:
-        colmap = [pid for pid, comm in _children(p.pid) if comm.startswith("colmap")]
+    while not child and time.monotonic() < deadline and p.poll() is None:
+        child = [pid for pid, comm in _children(p.pid) if comm == "sleep"]
         time.sleep(0.05)
-    assert colmap, "colmap never started"
+    assert child, "the stand-in colmap never started"
     p.send_signal(signal.SIGKILL)
     p.wait()
     deadline = time.monotonic() + 5
-    while any(_alive(c) for c in colmap) and time.monotonic() < deadline:
+    while _alive(child[0]) and time.monotonic() < deadline:
         time.sleep(0.05)
-    # an orphaned colmap would go on writing into the stage folder the next run restarts
-    assert not any(_alive(c) for c in colmap)
+    alive = _alive(child[0])
+    if alive:
+        os.kill(child[0], signal.SIGKILL)
+    assert not alive, "colmap outlived the run that started it"
     assert [n for n in os.listdir(out) if n.startswith("sfm-")] == \
         [n for n in os.listdir(out) if n.startswith("sfm-") and n.endswith(".partial")]
 
@@ -261,5 +271,6 @@ def test_non_interactive_progress_is_plain_lines(good_run, tmp_path):
     assert not any(0x2800 <= ord(c) <= 0x28FF for c in text), "spinner glyphs in a log"
     stages = [ln.split()[0] for ln in r.stderr.splitlines() if ln.strip()
               and not ln.startswith("warning:")]
-    assert stages[:3] == ["load", "sfm", "scale"] and "mesh" in stages
+    # every stage is cached: the object stages (masking ... mesh) are not even entered
+    assert stages == ["load", "sfm", "scale", "views"], r.stderr
     assert f"{good_run.report['volume_ml']:.1f} mL" in r.stdout

@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
@@ -50,9 +51,11 @@ class AutoMaskSettings:
     max_error_px: float = 2.0
     """Points with a larger mean reprojection error are dropped."""
     cluster_eps_m: float = 0.012
-    """Footprints closer than this (on the table) belong to one item."""
+    """Footprints closer than this (on the table) belong to one item..."""
+    cluster_eps_max_m: float = 0.025
+    """...or than three times their typical spacing, up to this (items a few cm apart)."""
     min_cluster_points: int = 12
-    item_min_share: float = 0.15
+    item_min_share: float = 0.25
     """A cluster holding less than this share of the largest one's points is no item."""
     search_radius_frac: float = 0.8
     """Food lies within this fraction of the cameras' horizontal distance to the point their
@@ -60,7 +63,7 @@ class AutoMaskSettings:
     grabcut_max_side: int = 200
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
     grabcut_iterations: int = 5
-    margin_frac: float = 0.25
+    margin_frac: float = 0.5
     """The crop extends the projected region by this share of its size (background model)."""
     seed_radius_px: float = 2.0
     """Radius, at the view's resolution, of the sure-food / sure-table disk of a seed point."""
@@ -72,13 +75,21 @@ class AutoMaskSettings:
     homography as background (see `plane_evidence`)."""
     zncc_window: int = 7
     zncc_min: float = 0.8
+    """On the table: both neighbours match at height 0 at least this well."""
+    zncc_above: float = 0.7
+    """Above the table: both match best at some height at least this well..."""
+    zncc_gain: float = 0.3
+    """...and by this much better than at height 0."""
+    sweep_step_px: float = 1.0
+    """Height steps of the sweep move the neighbours' pixels by about this much."""
+    evidence_max_side: int = 256
     texture_var_min: float = 16.0
     """Grey-level variance (8-bit²) a window needs for its match to count."""
     fg_seeds_hard: bool = False
     """Food seed pixels stay fixed to the food in GrabCut (else they only teach colours)."""
     colour_init: bool = True
     """Start GrabCut from a colour classification of the prior by the sure pixels."""
-    colour_k: int = 7
+    colour_bins: int = 16
     prior_footprint: bool = True
     """Add the items' points dropped onto the plane to the prior region (covers the base)."""
     hull_core_px: int = 0
@@ -86,10 +97,21 @@ class AutoMaskSettings:
     fills holes and concavities no silhouette shows)."""
     strict_final: bool = True
     """Finish with `_strict_hull` instead of the tolerant hull's silhouettes."""
+    find_holes: bool = True
+    """Look for the table seen through holes in the items (see `interior_table`)."""
+    hole_margin_px: int = 4
+    hole_min_px: int = 4
     threads: int = 2
 
 
 # ------------------------------------------------------------------------- geometry
+
+
+def _map(fn, items, threads: int) -> list:
+    if threads <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(threads) as ex:
+        return list(ex.map(fn, items))
 
 
 def convergence_point(views: list[View]) -> np.ndarray:
@@ -171,12 +193,18 @@ def find_items(model: SparseModel, views: list[View], s: AutoMaskSettings) -> _I
             f"found only {len(cand)} sparse points standing on the table near the centre of "
             "the orbit: no food to mask", fix=fix)
     foot = plane.project(P[cand]) @ plane.basis().T
-    lab = _components(foot, s.cluster_eps_m, s.min_cluster_points)
+    # few points on an item (small or smooth) lie far apart: let the radius follow them
+    nn = cKDTree(foot).query(foot, k=min(4, len(foot)))[0][:, -1]
+    eps = float(np.clip(3.0 * np.median(nn), s.cluster_eps_m, s.cluster_eps_max_m))
+    lab = _components(foot, eps, s.min_cluster_points)
     ids, counts = np.unique(lab[lab >= 0], return_counts=True)
     if len(ids) == 0:
         raise ReconstructionError("the sparse points above the table form no cluster", fix=fix)
     # most central among the big ones first; the others are items only when comparably big
-    big = counts >= max(s.min_cluster_points, s.item_min_share * counts.max())
+    tall = np.array([np.percentile(h[cand[lab == i]], 90) >= 2 * hmin for i in ids])
+    big = (counts >= max(s.min_cluster_points, s.item_min_share * counts.max())) & tall
+    if not big.any():
+        big = counts == counts.max()
     ids, counts = ids[big], counts[big]
     centr = np.array([np.median(rad[cand[lab == i]]) for i in ids])
     order = np.lexsort((centr, -counts))
@@ -217,79 +245,103 @@ def _project(view: View, X: np.ndarray) -> np.ndarray:
     return uv[z > 1e-3]
 
 
-def _grabcut(view: View, prior: np.ndarray, fg_seeds: np.ndarray, bg_seeds: np.ndarray,
-             s: AutoMaskSettings, seed: int, core: np.ndarray | None = None,
-             plane_bg=None) -> np.ndarray:
-    """Binary mask of one item in one view from a prior region (1 = probably the item)."""
-    H, W = prior.shape
+def _crop_box(prior: np.ndarray, s: AutoMaskSettings):
     ys, xs = np.nonzero(prior)
-    out = np.zeros((H, W), np.uint8)
-    if len(xs) == 0:
-        return out
+    H, W = prior.shape
     x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
     m = int(round(s.margin_frac * max(x1 - x0, y1 - y0))) + 4
-    x0, x1, y0, y1 = max(0, x0 - m), min(W, x1 + m), max(0, y0 - m), min(H, y1 + m)
+    return max(0, x0 - m), min(W, x1 + m), max(0, y0 - m), min(H, y1 + m), m
+
+
+def _grabcut(view: View, prior: np.ndarray, fg_seeds: np.ndarray, bg_seeds: np.ndarray,
+             s: AutoMaskSettings, seed: int, *, evidence=None,
+             exclude: np.ndarray | None = None, table: np.ndarray | None = None
+             ) -> np.ndarray:
+    """Binary mask of one item in one view, from a prior region that roughly covers it.
+
+    `evidence`: full-size (on the table, above it) pixel maps (see `plane_evidence`);
+    `exclude` marks pixels of the other items, which are neither seeds nor colour samples;
+    `table`, pixels surely table inside the prior (see `interior_table`).
+    """
+    H, W = prior.shape
+    out = np.zeros((H, W), np.uint8)
+    if not prior.any():
+        return out
+    x0, x1, y0, y1, m = _crop_box(prior, s)
     crop = view.image[y0:y1, x0:x1]
-    pr = prior[y0:y1, x0:x1]
     f = min(1.0, s.grabcut_max_side / max(crop.shape[:2]))
     size = (max(1, round(crop.shape[1] * f)), max(1, round(crop.shape[0] * f)))
+
+    def shrink(a):
+        a = a[y0:y1, x0:x1]
+        return cv2.resize(a, size, interpolation=cv2.INTER_NEAREST) if f < 1 else a
+
     small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA) if f < 1 else crop
     small = np.ascontiguousarray(small[..., ::-1])  # OpenCV wants BGR
-    prs = cv2.resize(pr, size, interpolation=cv2.INTER_NEAREST) if f < 1 else pr
+    prs = shrink(prior) > 0
+    other = shrink(exclude) > 0 if exclude is not None else np.zeros_like(prs)
+    on = off = np.zeros_like(prs)
+    if evidence is not None:
+        on, off = (shrink(e.astype(np.uint8)) > 0 for e in evidence)
+        off = off & ~other
+        # off-table texture next to the prior is the item's too: the points' hull covers
+        # only the part of the item the sparse points happen to sample
+        touch = cv2.dilate(prs.astype(np.uint8), _disk(max(1, int(round(0.1 * m * f))))) > 0
+        n, comp = cv2.connectedComponents(
+            cv2.morphologyEx(off.astype(np.uint8), cv2.MORPH_CLOSE, _disk(1)), connectivity=8)
+        keep = np.unique(comp[touch & (comp > 0)])
+        off = off & np.isin(comp, keep)
+    grow = prs | off
     gc = np.full(prs.shape, cv2.GC_PR_BGD, np.uint8)
-    gc[prs > 0] = cv2.GC_PR_FGD
+    gc[grow] = cv2.GC_PR_FGD
     # far outside the prior is surely background: the prior already contains the item
-    k = max(3, int(round(0.6 * m * f)) | 1)
-    near = cv2.dilate(prs, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    gc[near == 0] = cv2.GC_BGD
+    near = cv2.dilate(grow.astype(np.uint8), _disk(max(1, int(round(0.3 * m * f))))) > 0
+    gc[~near] = cv2.GC_BGD
+    gc[on] = cv2.GC_BGD
+    if table is not None:
+        gc[shrink(table.astype(np.uint8)) > 0] = cv2.GC_BGD
+    gc[other & ~on] = cv2.GC_PR_BGD
     r = max(1, int(round(s.seed_radius_px * f)))
-    off = np.array([x0, y0], float)
-    if core is not None:
-        cs = core[y0:y1, x0:x1]
-        cs = cv2.resize(cs, size, interpolation=cv2.INTER_NEAREST) if f < 1 else cs
-        gc[cs > 0] = cv2.GC_FGD
-    if plane_bg is not None:
-        gc[plane_bg(x0, y0, f, prs.shape)] = cv2.GC_BGD
-    _stamp(gc, (bg_seeds - off) * f, cv2.GC_BGD, r)
-    _stamp(gc, (fg_seeds - off) * f, cv2.GC_FGD, r)
+    off_xy = np.array([x0, y0], float)
+    _stamp(gc, (bg_seeds - off_xy) * f, cv2.GC_BGD, r)
+    seeds = np.zeros_like(gc)
+    _stamp(seeds, (fg_seeds - off_xy) * f, 1, r)
+    samples = ((seeds > 0) | off) & ~other & (gc != cv2.GC_BGD)
     if s.colour_init:
-        _colour_init(small, gc, s.colour_k, seed)
-    if not s.fg_seeds_hard:
-        # one mismatched point inside a hole would otherwise pin the hole to the food
-        seeds = np.zeros_like(gc)
-        _stamp(seeds, (fg_seeds - off) * f, 1, r)
-        gc[(seeds > 0) & (gc == cv2.GC_FGD)] = cv2.GC_PR_FGD
-    if not (gc == cv2.GC_FGD).any() and not (gc == cv2.GC_PR_FGD).any():
+        _colour_init(small, gc, samples, s.colour_bins)
+    gc[samples] = cv2.GC_PR_FGD
+    if s.fg_seeds_hard:
+        gc[(seeds > 0) & (gc != cv2.GC_BGD)] = cv2.GC_FGD
+    fgm = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    bgm = (gc == cv2.GC_BGD) | (gc == cv2.GC_PR_BGD)
+    if not fgm.any():
         return out
-    if not ((gc == cv2.GC_BGD) | (gc == cv2.GC_PR_BGD)).any():
-        out[y0:y1, x0:x1] = pr
-        return out
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.setRNGSeed(seed)
-    try:
-        cv2.grabCut(small, gc, None, bgd, fgd, s.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
-    except cv2.error:
-        out[y0:y1, x0:x1] = pr
-        return out
-    fg = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.float32)
+    if not bgm.any() or fgm.sum() < 2 or bgm.sum() < 2:
+        sel = grow.astype(np.float32)
+    else:
+        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.setRNGSeed(seed)
+        try:
+            cv2.grabCut(small, gc, None, bgd, fgd, s.grabcut_iterations,
+                        cv2.GC_INIT_WITH_MASK)
+            sel = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.float32)
+        except cv2.error:
+            sel = grow.astype(np.float32)
     if f < 1:
-        fg = cv2.resize(fg, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
-    sel = (fg > 0.5).astype(np.uint8)
-    # keep the blobs holding food seeds (GrabCut may also grab look-alike table patches)
+        sel = cv2.resize(sel, (x1 - x0, y1 - y0), interpolation=cv2.INTER_LINEAR)
+    sel = (sel > 0.5).astype(np.uint8)
+    # keep the blobs touching the prior (GrabCut may also take look-alike table patches)
     n, comp = cv2.connectedComponents(sel, connectivity=8)
     if n > 2:
-        fs = np.round(fg_seeds - off - 0.5).astype(int)
-        fs = fs[(fs[:, 0] >= 0) & (fs[:, 0] < sel.shape[1]) & (fs[:, 1] >= 0)
-                & (fs[:, 1] < sel.shape[0])]
-        keep = np.unique(comp[fs[:, 1], fs[:, 0]]) if len(fs) else np.array([], int)
-        keep = keep[keep > 0]
-        if len(keep) == 0:
-            sizes = np.bincount(comp.ravel())
-            sizes[0] = 0
-            keep = np.array([int(np.argmax(sizes))])
+        pr = prior[y0:y1, x0:x1] > 0
+        keep = np.unique(comp[pr & (comp > 0)])
         sel = np.isin(comp, keep).astype(np.uint8)
     out[y0:y1, x0:x1] = sel
     return out
+
+
+def _disk(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
 def raster_triangles(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -330,34 +382,31 @@ def raster_triangles(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out.reshape(h, w)
 
 
-def _colour_init(img: np.ndarray, gc: np.ndarray, k: int, seed: int) -> None:
-    """Relabel the undecided pixels by their k nearest sure pixels in colour.
+def _colour_init(img: np.ndarray, gc: np.ndarray, fg_samples: np.ndarray, bins: int) -> None:
+    """Relabel the undecided pixels by which sure pixels' colours they resemble more.
 
     GrabCut learns its first colour models from the initial labels; a prior region that is
     a third table (the convex hull of the points, a hole, a shadow) teaches the food model
-    table colours, and the cut then keeps what it should drop. The sure pixels (seeds, the
-    far ring, the plane-matched table) are a clean sample of both.
+    table colours, and the cut then keeps what it should drop. The sure pixels (food seeds
+    and texture above the table; the far ring, table seeds and texture on it) are a clean
+    sample of both: their smoothed colour histograms decide.
     """
-    lab = cv2.cvtColor(img, cv2.COLOR_BGR2Lab).reshape(-1, 3).astype(np.float32)
+    q = (img.reshape(-1, 3).astype(np.int32) * bins) // 256
+    code = (q[:, 0] * bins + q[:, 1]) * bins + q[:, 2]
     g = gc.reshape(-1)
-    fg = np.flatnonzero(g == cv2.GC_FGD)
-    bg = np.flatnonzero(g == cv2.GC_BGD)
-    if len(fg) < 20 or len(bg) < 20:
+    fs = fg_samples.reshape(-1)
+    bg = (g == cv2.GC_BGD) & ~fs
+    if fs.sum() < 20 or bg.sum() < 20:
         return
-    rng = np.random.default_rng(seed)
-    n = 3000
-    fg = fg if len(fg) <= n else rng.choice(fg, n, replace=False)
-    bg = bg if len(bg) <= n else rng.choice(bg, n, replace=False)
-    samples = np.vstack([lab[fg], lab[bg]])
-    is_fg = np.r_[np.ones(len(fg)), np.zeros(len(bg))]
-    # balance the classes so the larger sample does not win by numbers alone
-    w = np.r_[np.full(len(fg), 1 / len(fg)), np.full(len(bg), 1 / len(bg))]
-    und = np.flatnonzero((g == cv2.GC_PR_FGD) | (g == cv2.GC_PR_BGD))
-    if len(und) == 0:
-        return
-    _, nn = cKDTree(samples).query(lab[und], k=k)
-    vote = (w[nn] * is_fg[nn]).sum(1) / w[nn].sum(1)
-    g[und] = np.where(vote > 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
+    n = bins ** 3
+    hist = []
+    for sel in (fs, bg):
+        hcount = np.bincount(code[sel], minlength=n).reshape(bins, bins, bins).astype(float)
+        hcount = ndimage.gaussian_filter(hcount, 1.0, mode="constant")
+        hist.append(hcount / max(hcount.sum(), 1e-12))
+    p_fg = (hist[0] / np.maximum(hist[0] + hist[1], 1e-12)).reshape(-1)
+    und = ((g == cv2.GC_PR_FGD) | (g == cv2.GC_PR_BGD)) & ~fs
+    g[und] = np.where(p_fg[code[und]] > 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
 
 
 def _plane_homography(vi: View, vj: View, plane: Plane) -> np.ndarray:
@@ -378,39 +427,143 @@ def _zncc(a: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]
     ma, mb = mean(a), mean(b)
     va = mean(a * a) - ma * ma
     vb = mean(b * b) - mb * mb
-    return (mean(a * b) - ma * mb) / np.sqrt(np.maximum(va * vb, 1e-6)), np.minimum(va, vb)
+    return (mean(a * b) - ma * mb) / np.sqrt(np.maximum(va * vb, 1e-6)), va, vb
 
 
 def plane_evidence(view: View, others: list[View], plane: Plane, x0: int, y0: int, f: float,
-                   shape: tuple[int, int], s: AutoMaskSettings) -> np.ndarray:
-    """Pixels of a crop (offset x0, y0, scale f) surely on the table: their texture matches
-    every neighbour view warped through the plane's homography, over a whole window.
+                   shape: tuple[int, int], s: AutoMaskSettings, heights=(0.0,), grey=None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Crop pixels (offset x0, y0, scale f) surely on the table, and surely above it.
 
-    Food and anything else off the table is displaced by parallax in the neighbours and does
-    not match; a cast shadow or the table seen through a hole does (a table point is a table
-    point, lit or not). Eroding by the window makes a window straddling the item's outline
-    (mostly table, so matching) not count for its food pixels.
+    A plane sweep over planes parallel to the table at `heights` (metres; 0 first): each
+    neighbour is warped through each plane's homography and compared by windowed ZNCC; a
+    pixel's height is the plane both neighbours agree best on.
+    On the table: both match at height 0 over a whole window. A cast shadow matches (a
+    table point is a table point, lit or not); the window is eroded so one straddling the
+    item's outline (mostly table, so matching) does not count for the food it covers.
+    Above: both match best at a height of a few mm or more, clearly better than at 0 —
+    the food. The table seen through a hole, hidden from the neighbours, matches at no
+    height and is neither, as is anything without texture.
     """
     h, w = shape
+    empty = np.zeros((h, w), bool)
+    if not others:
+        return empty, empty
     A = np.array([[1 / f, 0, (0.5 / f - 0.5) + x0], [0, 1 / f, (0.5 / f - 0.5) + y0],
                   [0, 0, 1.0]])
-    grey = cv2.cvtColor(view.image, cv2.COLOR_RGB2GRAY)
-    a = cv2.warpPerspective(grey, A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-    a = a.astype(np.float32)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    grey = grey or _grey
+    a = cv2.warpPerspective(grey(view), A, (w, h), flags=flags)
     k = s.zncc_window
-    ok = np.ones((h, w), bool)
+    tex_a = _zncc(a, a, k)[1] > s.texture_var_min
+    best = np.full((h, w), -np.inf, np.float32)
+    best_h = np.zeros((h, w), np.float32)
+    at0 = None
+    for hk in heights:
+        pl = Plane(plane.normal, plane.offset - hk)
+        score = None
+        for o in others:
+            M = _plane_homography(view, o, pl) @ A
+            g = grey(o)
+            b = cv2.warpPerspective(g, M, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT,
+                                    borderValue=0)
+            z, _, var_b = _zncc(a, b, k)
+            z[var_b <= s.texture_var_min] = -1.0
+            score = z if score is None else np.minimum(score, z)
+        if at0 is None:
+            at0 = score
+        better = score > best
+        best[better] = score[better]
+        best_h[better] = hk
+    on = tex_a & (at0 > s.zncc_min)
+    on = cv2.erode(on.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    off = (tex_a & (best > s.zncc_above) & (best_h >= s.min_height_m)
+           & (best - at0 > s.zncc_gain))
+    off = cv2.erode(off.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return on, off
+
+
+def _view_evidence(view: View, others: list[View], plane: Plane, top: float,
+                   region: np.ndarray, s: AutoMaskSettings, grey):
+    """Full-size (on the table, above it) maps of a view around `region` (the items)."""
+    if not others or not region.any():
+        return None
+    x0, x1, y0, y1, _ = _crop_box(region, replace(s, margin_frac=s.margin_frac + 0.25))
+    f = min(1.0, s.evidence_max_side / max(x1 - x0, y1 - y0))
+    shape = (max(1, round((y1 - y0) * f)), max(1, round((x1 - x0) * f)))
+    # height steps that move the neighbours' pixels by about sweep_step_px at this scale
+    ys, xs = np.nonzero(region)
+    centre = np.array([xs.mean() - x0 + 0.5, ys.mean() - y0 + 0.5])
+    shift = 0.0
+    for o in others:
+        p = []
+        for hk in (0.0, 0.01):
+            H = _plane_homography(view, o, Plane(plane.normal, plane.offset - hk))
+            q = H @ np.array([centre[0] + x0 - 0.5, centre[1] + y0 - 0.5, 1.0])
+            p.append(q[:2] / q[2])
+        shift = max(shift, float(np.linalg.norm(p[1] - p[0])) * 100 * f)  # px per metre
+    n = int(np.clip(np.ceil(top * shift / s.sweep_step_px), 4, 48))
+    on, off = plane_evidence(view, others, plane, x0, y0, f, shape, s,
+                             heights=np.linspace(0.0, top, n + 1), grey=grey)
+    maps = []
+    for e in (on, off):
+        full = np.zeros(region.shape, bool)
+        up = cv2.resize(e.astype(np.uint8), (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST)
+        full[y0:y1, x0:x1] = up > 0
+        maps.append(full)
+    return tuple(maps)
+
+
+def _grey(v: View) -> np.ndarray:
+    return cv2.cvtColor(v.image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+
+def close_views(views: list[View], centre: np.ndarray, lo_deg: float = 2.0,
+                hi_deg: float = 12.0, count: int = 4) -> list[list[int]]:
+    """For each view, the few others seeing `centre` from the most similar directions."""
+    d = np.stack([v.center - centre for v in views])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip(d @ d.T, -1, 1)))
+    out = []
+    for i in range(len(views)):
+        cand = [j for j in np.argsort(ang[i]) if j != i and lo_deg <= ang[i, j] <= hi_deg]
+        out.append([int(j) for j in cand[:count]])
+    return out
+
+
+def interior_table(view: View, others: list[View], plane: Plane, sil: np.ndarray,
+                   s: AutoMaskSettings, grey) -> np.ndarray | None:
+    """Pixels inside an item's silhouette, away from its outline, where the view sees the
+    table: a hole through the item (a ring's centre), which no hull carves because only a
+    few views see through it.
+
+    Evidence: the texture matches, through the table's homography, that of at least one
+    view from a nearly equal direction (any one: a hole is seen through from a narrow cone
+    only). Near the outline the item's base, a few mm tall, would match too: not there.
+    """
+    if not others or not sil.any():
+        return None
+    x0, x1, y0, y1, _ = _crop_box(sil, replace(s, margin_frac=0.05))
+    shape = (y1 - y0, x1 - x0)
+    A = np.array([[1.0, 0, x0], [0, 1.0, y0], [0, 0, 1.0]])
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    a = grey(view)[y0:y1, x0:x1]
+    k = s.zncc_window
+    hit = np.zeros(shape, bool)
     for o in others:
         M = _plane_homography(view, o, plane) @ A
-        g = cv2.cvtColor(o.image, cv2.COLOR_RGB2GRAY)
-        b = cv2.warpPerspective(g, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        b = cv2.warpPerspective(grey(o), M, shape[::-1], flags=flags,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        inside = cv2.warpPerspective(np.ones(g.shape, np.uint8), M, (w, h),
-                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
-        z, var = _zncc(a, b.astype(np.float32), k)
-        ok &= inside & (z > s.zncc_min) & (var > s.texture_var_min)
-    if not others:
-        return np.zeros((h, w), bool)
-    return cv2.erode(ok.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        z, va, vb = _zncc(a, b, k)
+        hit |= (z > s.zncc_min) & (va > s.texture_var_min) & (vb > s.texture_var_min)
+    hit = cv2.erode(hit.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    inner = cv2.erode(sil[y0:y1, x0:x1].astype(np.uint8), _disk(s.hole_margin_px)) > 0
+    hit &= inner
+    if hit.sum() < s.hole_min_px:
+        return None
+    full = np.zeros(sil.shape, bool)
+    full[y0:y1, x0:x1] = hit
+    return full
 
 
 def neighbours(views: list[View], centre: np.ndarray, lo_deg: float = 6.0,
@@ -439,18 +592,28 @@ def neighbours(views: list[View], centre: np.ndarray, lo_deg: float = 6.0,
     return out
 
 
+class _Faces:
+    """What a silhouette needs of a closed mesh, computed once for all views."""
+
+    def __init__(self, mesh):
+        self.V = np.asarray(mesh.vertices, np.float64)
+        self.F = np.asarray(mesh.faces)
+        tri = self.V[self.F]
+        self.normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.offsets = np.einsum("ij,ij->i", self.normals, tri[:, 0])
+
+
 def silhouette(mesh, view: View) -> np.ndarray:
-    """Binary image of where a closed mesh covers the view."""
-    uv, z = view.project(np.asarray(mesh.vertices))
-    F = np.asarray(mesh.faces)
+    """Binary image of where a closed, outward-facing mesh covers the view."""
+    fc = mesh if isinstance(mesh, _Faces) else _Faces(mesh)
+    uv, z = view.project(fc.V)
+    # a closed surface's front faces alone cover its silhouette
+    front = fc.normals @ view.center <= fc.offsets
+    F = fc.F[front]
     F = F[(z[F] > 1e-3).all(1)]
     if len(F) == 0:
         return np.zeros((view.height, view.width), np.uint8)
-    V = np.asarray(mesh.vertices)
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    # a closed, outward-facing surface's front faces alone cover its silhouette
-    front = uv[F[np.einsum("ij,ij->i", n, V[F[:, 0]] - view.center) <= 0]]
-    return raster_triangles(front, (view.height, view.width)).astype(np.uint8)
+    return raster_triangles(uv[F], (view.height, view.width)).astype(np.uint8)
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -469,6 +632,8 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
     s = settings or AutoMaskSettings()
     found = find_items(model, views, s)
     plane = found.plane
+    items = found.points
+    n_items = len(items)
     index = {n: i for i, n in enumerate(model.image_names)}
     vidx = [index.get(v.name, -1) for v in views]
     # which sparse points each image observed (its own keypoints: visible there for sure)
@@ -478,114 +643,141 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
     observed = coo_matrix((np.ones(len(rows), bool), (rows, cols)),
                           shape=(len(model.points), max(1, len(model.image_names)))).tocsc()
 
-    def seeds_in(vi: int, pts: np.ndarray) -> np.ndarray:
-        if vi < 0:
-            return np.empty(0, int)
-        col = observed.indices[observed.indptr[vi]:observed.indptr[vi + 1]]
-        return pts[np.isin(pts, col, assume_unique=False)]
+    def seeds_uv(i: int, pts: np.ndarray) -> np.ndarray:
+        if vidx[i] < 0 or len(pts) == 0:
+            return np.empty((0, 2))
+        col = observed.indices[observed.indptr[vidx[i]]:observed.indptr[vidx[i] + 1]]
+        return _project(views[i], model.points[pts[np.isin(pts, col)]])
 
-    masks = [np.zeros((v.height, v.width), np.uint8) for v in views]
-    ious = []
-    hulls = []
-    rounds_used = 0
-    for k, idx in enumerate(found.points, start=1):
-        X = model.points[idx]
-        prior_pts = np.vstack([X, plane.project(X)]) if s.prior_footprint else X
-        hull = None
-        per_view: list[np.ndarray] = []
-        nbrs = neighbours(views, X.mean(0))
-        for rnd in range(max(1, s.rounds)):
+    greys = {v.name: _grey(v) for v in views} if s.plane_cue else {}
+    nbrs = neighbours(views, np.mean([model.points[i].mean(0) for i in items], axis=0))
+    centres = [model.points[i].mean(0) for i in items]
 
-            def one(i, _hull=hull, _rnd=rnd):
-                v = views[i]
-                fg = seeds_in(vidx[i], idx)
-                fg_uv = _project(v, model.points[fg]) if len(fg) else np.empty((0, 2))
-                bg = seeds_in(vidx[i], found.table)
-                bg_uv = _project(v, model.points[bg]) if len(bg) else np.empty((0, 2))
-                core = None
-                if _hull is None:
-                    prior = _polygon_mask((v.height, v.width), _project(v, prior_pts))
-                else:
-                    prior = silhouette(_hull.mesh, v)
-                    if s.hull_core_px > 0:
-                        k = 2 * s.hull_core_px + 1
-                        core = cv2.erode(prior, np.ones((k, k), np.uint8))
-                pbg = None
-                if s.plane_cue and nbrs[i]:
-                    others = [views[j] for j in nbrs[i]]
+    def combine(i: int, per_item: list[np.ndarray]) -> np.ndarray:
+        """One label image from per-item masks; where they overlap the nearer item wins."""
+        v = views[i]
+        depth = [float(v.to_camera(c[None])[0, 2]) for c in centres]
+        lab = np.zeros((v.height, v.width), np.uint8)
+        for k in np.argsort(depth)[::-1]:
+            lab[per_item[k] > 0] = k + 1
+        return lab
 
-                    def pbg(x0, y0, f, shape, _v=v, _o=others):
-                        return plane_evidence(_v, _o, plane, x0, y0, f, shape, s)
+    def segment(priors: list[list[np.ndarray]], rnd: int, holes) -> list[list[np.ndarray]]:
+        def one(job):
+            k, i = job
+            others = [priors[j][i] for j in range(n_items) if j != k]
+            exclude = np.any(others, axis=0) if others else None
+            return _grabcut(views[i], priors[k][i], seeds_uv(i, items[k]),
+                            seeds_uv(i, found.table), s, seed=(rnd * n_items + k) * 10007 + i,
+                            evidence=evidence[i], exclude=exclude,
+                            table=None if holes is None else holes[k][i])
 
-                return _grabcut(v, prior, fg_uv, bg_uv, s, seed=1000 * _rnd + i, core=core,
-                                plane_bg=pbg)
+        jobs = [(k, i) for k in range(n_items) for i in range(len(views))]
+        flat = _map(one, jobs, s.threads)
+        return [flat[k * len(views):(k + 1) * len(views)] for k in range(n_items)]
 
-            with ThreadPoolExecutor(s.threads) as ex:
-                per_view = list(ex.map(one, range(len(views))))
-            probe = [replace(v, mask=m) for v, m in zip(views, per_view, strict=True)]
+    def carve(per_item, min_fraction: float):
+        labels = [combine(i, [per_item[k][i] for k in range(n_items)])
+                  for i in range(len(views))]
+        probe = [replace(v, mask=m) for v, m in zip(views, labels, strict=True)]
+        hs = replace(s.hull, min_fraction=min_fraction)
+        out = []
+        for k in range(n_items):
             try:
-                hull = carve_visual_hull(probe, label=1, plane=plane, settings=s.hull)
+                out.append(carve_visual_hull(probe, label=k + 1, plane=plane, settings=hs))
             except ReconstructionError as e:
                 raise ReconstructionError(
-                    f"automatic masks of item {k} do not agree across views ({e.message})",
+                    f"automatic masks of item {k + 1} of {n_items} do not agree across views "
+                    f"({e.message})",
                     fix="provide masks (masks/<stem>.png), or capture the food on a plain, "
                         "contrasting table") from None
-            rounds_used = rnd + 1
-        with ThreadPoolExecutor(s.threads) as ex:
-            sils = list(ex.map(lambda v, _h=hull: silhouette(_h.mesh, v), views))
-        if s.strict_final:
-            hull, sils = _strict_hull(views, per_view, sils, plane, s)
-        hulls.append(hull)
-        ious.append(float(np.mean([_iou(a > 0, b > 0) for a, b in
-                                   zip(per_view, sils, strict=True)])))
-        for m, sil in zip(masks, sils, strict=True):
-            # several items: the nearer one occludes (labels are written nearest last)
-            m[(sil > 0) & (m == 0)] = k
-    # where items overlap in a view the one nearer the camera wins
-    if len(found.points) > 1:
-        cents = [model.points[idx].mean(0) for idx in found.points]
-        for vi, v in enumerate(views):
-            depth = [float(v.to_camera(c[None])[0, 2]) for c in cents]
-            order = np.argsort(depth)[::-1]
-            m = np.zeros_like(masks[vi])
-            for j in order:
-                m[silhouette(hulls[j].mesh, v) > 0] = j + 1
-            masks[vi] = m
+        return out
+
+    def silhouettes(hulls):
+        jobs = [(k, i) for k in range(n_items) for i in range(len(views))]
+        faces = [_Faces(h.mesh) for h in hulls]
+        flat = _map(lambda job: silhouette(faces[job[0]], views[job[1]]), jobs, s.threads)
+        return [flat[k * len(views):(k + 1) * len(views)] for k in range(n_items)]
+
+    priors = []
+    for idx in items:
+        X = model.points[idx]
+        pts = np.vstack([X, plane.project(X)]) if s.prior_footprint else X
+        priors.append([_polygon_mask((v.height, v.width), _project(v, pts)) for v in views])
+    heights = plane.signed_distance(np.concatenate([model.points[i] for i in items]))
+    top = min(s.max_height_m, 1.15 * float(np.percentile(heights, 99)) + 0.005)
+    evidence: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(views)
+    if s.plane_cue:
+        def ev(i):
+            return _view_evidence(views[i], [views[j] for j in nbrs[i]], plane, top,
+                                  np.any([p[i] for p in priors], axis=0), s,
+                                  lambda u: greys[u.name])
+
+        evidence = _map(ev, range(len(views)), s.threads)
+    close = close_views(views, np.mean(centres, axis=0))
+    holes = None
+    rounds = max(1, s.rounds)
+    for rnd in range(rounds):
+        per_view = segment(priors, rnd, holes)
+        hulls = carve(per_view, s.hull.min_fraction)
+        priors = silhouettes(hulls)
+        if s.plane_cue and s.find_holes:
+            holes = [_map(lambda i, _sil=priors[k]: interior_table(
+                views[i], [views[j] for j in close[i]], plane, _sil[i] > 0, s,
+                lambda u: greys[u.name]), range(len(views)), s.threads)
+                for k in range(n_items)]
+    ious = [float(np.mean([_iou(a > 0, b > 0) for a, b in zip(per_view[k], priors[k],
+                                                              strict=True)]))
+            for k in range(n_items)]
+    if s.strict_final:
+        hulls = carve(_mended(per_view, priors, evidence, holes), 1.0)
+        priors = silhouettes(hulls)
+    masks = [combine(i, [priors[k][i] for k in range(n_items)]) for i in range(len(views))]
     out = [replace(v, mask=m) for v, m in zip(views, masks, strict=True)]
-    n_items = len(found.points)
     _write_pngs(ws, out, n_items)
     info = {"method": METHOD, "items": n_items,
-            "points_per_item": [int(len(i)) for i in found.points],
+            "points_per_item": [int(len(i)) for i in items],
             "table_points": int(len(found.table)),
             "plane_rms_mm": None if not np.isfinite(plane.rms) else round(plane.rms * 1000, 3),
             "grabcut_hull_iou": [round(x, 4) for x in ious],
-            "mean_iou": round(float(np.mean(ious)), 4), "rounds": rounds_used,
+            "mean_iou": round(float(np.mean(ious)), 4), "rounds": rounds,
             "hull_ml": [round(h.volume_ml, 3) for h in hulls],
             "seconds": round(time.perf_counter() - t0, 2),
             "folder": str(ws.root / "automask")}
     return out, n_items, info
 
 
-def _strict_hull(views, per_view, sils, plane, s: AutoMaskSettings):
-    """The hull of the GrabCut masks with their outliers mended, every view agreeing.
+def _mended(per_view, sils, evidence, holes):
+    """Each GrabCut mask less what the tolerant hull carved (other views' evidence), plus
+    the thick pieces it missed that the hull keeps (a failed segmentation) unless this view
+    sees the table there (a hole or a gap the hull cannot carve: no view but a few sees
+    through it).
 
     The tolerant hull sits where the tenth-percentile view puts the outline, so it keeps
-    the outward half-pixel every colour segmentation has at a blurred edge (about +2 % of
-    volume). Here each mask loses what the tolerant hull carved (another view's evidence)
-    and gains only thick pieces it missed that the hull keeps (a failed segmentation), then
-    every view must agree.
+    the outward half-pixel a colour segmentation has at a blurred edge (about +2 % of
+    volume); the hull of the mended masks, with every view agreeing, does not.
     """
-    opened = []
     k3 = np.ones((3, 3), np.uint8)
-    for m, S in zip(per_view, sils, strict=True):
-        missed = cv2.morphologyEx(((S > 0) & (m == 0)).astype(np.uint8), cv2.MORPH_OPEN, k3)
-        opened.append((((m > 0) & (S > 0)) | (missed > 0)).astype(np.uint8))
-    probe = [replace(v, mask=m) for v, m in zip(views, opened, strict=True)]
-    hull = carve_visual_hull(probe, label=1, plane=plane,
-                             settings=replace(s.hull, min_fraction=1.0))
-    with ThreadPoolExecutor(s.threads) as ex:
-        sils = list(ex.map(lambda v: silhouette(hull.mesh, v), views))
-    return hull, sils
+    out = []
+    for k, (ms, ss) in enumerate(zip(per_view, sils, strict=True)):
+        item = []
+        for i, (m, S) in enumerate(zip(ms, ss, strict=True)):
+            missed = cv2.morphologyEx(((S > 0) & (m == 0)).astype(np.uint8), cv2.MORPH_OPEN,
+                                      k3)
+            if missed.any():
+                n, comp = cv2.connectedComponents(missed, connectivity=8)
+                table = evidence[i][0] if evidence[i] is not None else None
+                if holes is not None and holes[k][i] is not None:
+                    table = holes[k][i] if table is None else table | holes[k][i]
+                if table is not None and n > 1:
+                    hits = np.bincount(comp[table], minlength=n)
+                    area = np.bincount(comp.ravel(), minlength=n)
+                    seen_table = hits >= np.maximum(3, 0.02 * area)
+                    seen_table[0] = True
+                    missed = (~seen_table[comp]).astype(np.uint8)
+            item.append((((m > 0) & (S > 0)) | (missed > 0)).astype(np.uint8))
+        out.append(item)
+    return out
 
 
 def _write_pngs(ws, views: list[View], n_items: int) -> None:

@@ -56,7 +56,7 @@ class Detection:
 
 def _subpix_window(grid: np.ndarray) -> int:
     step = np.median(np.linalg.norm(np.diff(grid, axis=1), axis=2))
-    return int(np.clip(0.25 * step, 2, 11))
+    return int(np.clip(round(0.3 * step), 2, 11))
 
 
 def detect_board(image: np.ndarray, name: str = "") -> Detection | None:
@@ -84,10 +84,12 @@ def detect_board(image: np.ndarray, name: str = "") -> Detection | None:
     if f < 1:
         # pixel centres scale, not pixel indices
         pts = (pts + 0.5) / f - 0.5
-        win = _subpix_window(pts.reshape(rows, cols, 2))
-        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
-        pts = cv2.cornerSubPix(grey, pts.astype(np.float32).reshape(-1, 1, 2), (win, win),
-                               (-1, -1), crit).reshape(-1, 2).astype(np.float64)
+    # The sector-based corners are biased by ~0.05 px (0.07 % in scale, measured on rendered
+    # boards); the classic saddle refinement on the full-size image is not.
+    win = _subpix_window(pts.reshape(rows, cols, 2))
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.001)
+    pts = cv2.cornerSubPix(grey, pts.astype(np.float32).reshape(-1, 1, 2), (win, win),
+                           (-1, -1), crit).reshape(-1, 2).astype(np.float64)
     return Detection(name, (pts + 0.5).reshape(rows, cols, 2))
 
 
@@ -125,16 +127,16 @@ def triangulate(cams: list[Camera], obs: list[np.ndarray], iterations: int = 5
     Linear DLT, then Gauss-Newton on the normalised reprojection error. Returns (N, 3)
     points (NaN where fewer than two views see one) and the number of views per point.
     """
-    O = np.stack(obs)  # (V, N, 2)
-    V, N = O.shape[:2]
-    seen = np.isfinite(O).all(axis=2)
+    Ob = np.stack(obs)  # (V, N, 2)
+    V, N = Ob.shape[:2]
+    seen = np.isfinite(Ob).all(axis=2)
     X = np.full((N, 3), np.nan)
     count = seen.sum(0)
     Ps = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cams])
     for n in np.flatnonzero(count >= 2):
         js = np.flatnonzero(seen[:, n])
-        A = np.concatenate([O[js, n, 0:1] * Ps[js, 2] - Ps[js, 0],
-                            O[js, n, 1:2] * Ps[js, 2] - Ps[js, 1]])
+        A = np.concatenate([Ob[js, n, 0:1] * Ps[js, 2] - Ps[js, 0],
+                            Ob[js, n, 1:2] * Ps[js, 2] - Ps[js, 1]])
         _, _, vt = np.linalg.svd(A)
         x = vt[-1]
         if abs(x[3]) < 1e-12:
@@ -145,7 +147,7 @@ def triangulate(cams: list[Camera], obs: list[np.ndarray], iterations: int = 5
             z = Xc[:, 2]
             if np.any(z <= 0):
                 break
-            r = (Xc[:, :2] / z[:, None] - O[js, n]).reshape(-1)
+            r = (Xc[:, :2] / z[:, None] - Ob[js, n]).reshape(-1)
             # d(x/z)/dX = (R0 - (x/z) R2) / z, the same for y
             R = Ps[js, :, :3]
             J = np.concatenate([(R[:, 0] - (Xc[:, 0] / z)[:, None] * R[:, 2]) / z[:, None],
@@ -175,17 +177,23 @@ def _orientations(grid: np.ndarray) -> list[np.ndarray]:
 
 
 def _placements(grid: np.ndarray, shape: tuple[int, int]):
-    """Every (oriented grid, row offset, col offset) fitting inside a board of `shape`."""
+    """Every (oriented grid, row slice, col slice) that lays `grid` inside a board of `shape`.
+
+    Strides of one and two squares: on small squares the detector sometimes locks onto every
+    other corner of a partly hidden board.
+    """
     seen = set()
     for g in _orientations(grid):
-        key = g.tobytes()
+        key = (g.shape, g.tobytes())
         if key in seen:
             continue
         seen.add(key)
         r, c = g.shape[:2]
-        for i in range(shape[0] - r + 1):
-            for j in range(shape[1] - c + 1):
-                yield g, i, j
+        for step in (1, 2):
+            for i in range(shape[0] - (r - 1) * step):
+                for j in range(shape[1] - (c - 1) * step):
+                    yield g, slice(i, i + (r - 1) * step + 1, step), \
+                        slice(j, j + (c - 1) * step + 1, step)
 
 
 def _epipolar_cost(a: Camera, b: Camera, xa: np.ndarray, xb: np.ndarray) -> float:
@@ -237,17 +245,17 @@ def fit_board(cams: dict[str, Camera], dets: dict[str, np.ndarray]) -> BoardFit:
     partner = min(full, key=lambda n: float(cams[n].R[2] @ axis0))
     best = None
     for g, i, j in _placements(dets[partner], shape):
-        c = _epipolar_cost(cams[ref], cams[partner], g0[i:i + g.shape[0], j:j + g.shape[1]], g)
+        c = _epipolar_cost(cams[ref], cams[partner], g0[i, j], g)
         if best is None or c < best[0]:
             best = (c, g, i, j)
-    placed: dict[str, tuple[np.ndarray, int, int]] = {ref: (g0, 0, 0),
-                                                      partner: best[1:]}
+    placed: dict[str, tuple[np.ndarray, slice, slice]] = {
+        ref: (g0, slice(None), slice(None)), partner: best[1:]}
 
     def solve(pl):
         obs, cl = [], []
         for n, (g, i, j) in pl.items():
             o = np.full(shape + (2,), np.nan)
-            o[i:i + g.shape[0], j:j + g.shape[1]] = g
+            o[i, j] = g
             obs.append(o.reshape(-1, 2))
             cl.append(cams[n])
         X, count = triangulate(cl, obs)
@@ -261,7 +269,7 @@ def fit_board(cams: dict[str, Camera], dets: dict[str, np.ndarray]) -> BoardFit:
         for n in names:
             scores = []
             for g, i, j in _placements(dets[n], shape):
-                Xs = X.reshape(shape + (3,))[i:i + g.shape[0], j:j + g.shape[1]].reshape(-1, 3)
+                Xs = X.reshape(shape + (3,))[i, j].reshape(-1, 3)
                 ok = np.isfinite(Xs).all(1)
                 if ok.sum() < 4:
                     continue
@@ -282,7 +290,7 @@ def fit_board(cams: dict[str, Camera], dets: dict[str, np.ndarray]) -> BoardFit:
         X, count = solve(placed)
     err = []
     for n, (g, i, j) in placed.items():
-        Xs = X.reshape(shape + (3,))[i:i + g.shape[0], j:j + g.shape[1]].reshape(-1, 3)
+        Xs = X.reshape(shape + (3,))[i, j].reshape(-1, 3)
         ok = np.isfinite(Xs).all(1)
         err.append(reproject(cams[n], Xs[ok]) - g.reshape(-1, 2)[ok])
     e = np.concatenate(err) if err else np.zeros((0, 2))

@@ -35,6 +35,8 @@ class Check:
     """The command (or step) that repairs a failed check."""
     required: bool = True
     """A failed required check makes `doctor` exit 2; an optional one only warns."""
+    info: bool = False
+    """A fact about the installation rather than a pass/fail (CUDA, CGAL, cores)."""
 
 
 def openmvs_dir() -> str | None:
@@ -92,10 +94,11 @@ def _colmap_checks() -> list[Check]:
     return [
         Check("colmap", True, f"{info.version} at {info.path}"),
         Check("colmap CUDA", True, "yes (GPU SIFT possible)" if info.cuda else
-              "no: CPU build (vole-mvs runs SIFT on the CPU either way)", required=False),
+              "no: CPU build (vole-mvs runs SIFT on the CPU either way)", required=False,
+              info=True),
         Check("colmap CGAL", True, "yes" if info.cgal else
               "no: `colmap delaunay_mesher` is unavailable (not needed: vole-mvs meshes "
-              "itself)", required=False),
+              "itself)", required=False, info=True),
     ]
 
 
@@ -131,7 +134,7 @@ def run_checks() -> tuple[bool, list[Check]]:
         from .mvs.openmvs import INSTALL_HINT as MVS_HINT
 
         checks.append(Check("OpenMVS (optional)", not where, detail, fix=MVS_HINT,
-                            required=False))
+                            required=False, info=not where))
 
     du = shutil.disk_usage(".")
     checks.append(Check("disk free", du.free / 1e9 >= MIN_DISK_GB,
@@ -143,7 +146,7 @@ def run_checks() -> tuple[bool, list[Check]]:
         checks.append(Check("memory available", mem / 1e9 >= MIN_MEMORY_GB,
                             f"{mem / 1e9:.1f} GB", fix="close other programs or use "
                             "--preset fast", required=False))
-    checks.append(Check("cores", True, str(os.cpu_count()), required=False))
+    checks.append(Check("cores", True, str(os.cpu_count()), required=False, info=True))
     return all(c.ok for c in checks if c.required), checks
 
 
@@ -158,7 +161,7 @@ def print_report(out_console, err_console) -> int:
     for col in ("check", "status", "detail"):
         t.add_column(col)
     for c in checks:
-        status = ("[green]ok[/]" if c.ok else
+        status = ("info" if c.info else "[green]ok[/]" if c.ok else
                   "[red]missing[/]" if c.required else "[yellow]warning[/]")
         t.add_row(c.name, status, escape(c.detail))
     out_console.print(t)

@@ -165,7 +165,8 @@ class Workspace:
 
     def unlock(self) -> None:
         if self._lock_fd is not None:
-            # Unlink while still holding the lock, so nobody can lock the doomed inode.
+            # Unlink before releasing: a waiter that opened the old file and locks it after
+            # this close finds its inode no longer at run.lock and retries (see lock()).
             self.lock_path.unlink(missing_ok=True)
             os.close(self._lock_fd)
             self._lock_fd = None

@@ -9,8 +9,9 @@ from dataclasses import dataclass
 class SfmConf:
     max_image_size: int = 960
     """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image)."""
-    max_num_features: int = 2048
-    """SIFT features per image."""
+    max_num_features: int = 1536
+    """SIFT features per image (COLMAP adds a second orientation to some: ~1.6x keypoints).
+    Matching cost grows with its square; the dense stage, not SIFT, gives the geometry."""
     first_octave: int = 0
     """SIFT first octave: -1 (COLMAP's default) doubles the image first, 5x slower here for
     fine-scale features that a food capture at phone resolution does not need."""
@@ -18,7 +19,7 @@ class SfmConf:
     """ar_pairs (pairs chosen from AR poses, matches_importer) | sequential | exhaustive."""
     pair_max_angle_deg: float = 35.0
     """ar_pairs: largest angle between two views seen from the food for them to be matched."""
-    pair_max_neighbors: int = 10
+    pair_max_neighbors: int = 8
     """ar_pairs: at most this many partners per image (closest by angle)."""
     sequential_overlap: int = 10
     """sequential matcher: how many following frames each frame is matched with."""
@@ -49,7 +50,7 @@ class AlignConf:
 
 
 SFM_PRESETS = {
-    "fast": SfmConf(max_image_size=800, max_num_features=1536, pair_max_neighbors=8),
+    "fast": SfmConf(max_image_size=800, max_num_features=1024, pair_max_neighbors=6),
     "default": SfmConf(),
     "accurate": SfmConf(max_image_size=1600, max_num_features=4096, first_octave=-1,
                         pair_max_neighbors=16, fast_ba=False),

@@ -416,6 +416,17 @@ def _surface_faces(tri: Delaunay, inside: np.ndarray) -> tuple[np.ndarray, np.nd
     return F, cells
 
 
+def _drop_twin_faces(F: np.ndarray) -> np.ndarray:
+    """Remove faces listed twice (once per winding): zero-thickness slivers where qhull's
+    neighbour table misses a flat cell. The pair adds nothing to the volume, but its edges
+    would count four faces and never become manifold."""
+    if F.shape[0] == 0:
+        return F
+    key = np.sort(F, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return F[counts[inv.ravel()] == 1]
+
+
 def _edge_keys(F: np.ndarray, n_vertices: int) -> np.ndarray:
     F = F.astype(np.int64, copy=False)  # a * n + b overflows int32 past ~46k vertices
     e = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], axis=1).reshape(-1, 2)
@@ -447,6 +458,7 @@ def _split_nonmanifold_vertices(F: np.ndarray, V: np.ndarray) -> tuple[np.ndarra
     each edge to the corner of the same vertex in the other face; each connected set of
     corners becomes one output vertex.
     """
+    F = F.astype(np.int64, copy=False)  # u * nv below overflows int32 past ~46k vertices
     nf = F.shape[0]
     nv = V.shape[0]
     corner = np.arange(3 * nf).reshape(nf, 3)
@@ -520,7 +532,7 @@ def closed_surface(
     fixed = 0
     F = np.zeros((0, 3), dtype=np.int64)
     for it in range(st.repair_iterations + 1):
-        F, _ = _surface_faces(tri, inside)
+        F = _drop_twin_faces(_surface_faces(tri, inside)[0])
         bad = _nonmanifold_edges(F, nv) if F.size else np.zeros(0, dtype=np.int64)
         if bad.size == 0:
             break
@@ -541,8 +553,9 @@ def closed_surface(
             inside[cells[carve]] = False
         else:
             # Filling and carving can undo each other next to pinned cells (slivers on the
-            # support plane): fill every cell around what is left; they are slivers.
-            inside[cells] = True
+            # support plane): fill every free cell around what is left (they are slivers),
+            # so the pinned cells end up on one side of one sheet.
+            inside[cells[~pinned[cells]]] = True
     if F.shape[0] == 0:
         raise ReconstructionError(
             "the graph cut labelled no tetrahedron inside: the rays carve away every point",

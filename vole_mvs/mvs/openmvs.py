@@ -88,6 +88,11 @@ def image_stem(i: int, view: View) -> str:
     return f"{i:04d}_{Path(view.name).stem}"
 
 
+def _num(x) -> str:
+    # repr of a Python float round-trips exactly; numpy 2 scalars would print "np.float64(..)"
+    return repr(float(x))
+
+
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (COLMAP's convention)."""
     m = np.asarray(R, float)
@@ -119,6 +124,9 @@ def write_colmap_workspace(views: Sequence[View], points: np.ndarray,
     so they are exact for the working-resolution images written here. Points seen by fewer
     than two views, or behind/outside every listed view, are left out: InterfaceCOLMAP stops
     reading points3D.txt at a point without a track.
+
+    Views use OpenCV's pixel convention (pixel centres at integers); a COLMAP model puts them
+    at +0.5, so principal points and observations are written 0.5 px larger.
     """
     sparse, images = out / "sparse", out / "images"
     sparse.mkdir(parents=True, exist_ok=True)
@@ -135,7 +143,7 @@ def write_colmap_workspace(views: Sequence[View], points: np.ndarray,
         for vi in np.asarray(track, int):
             v = views[vi]
             uv, z = v.project(P[p:p + 1])
-            u, w = float(uv[0, 0]), float(uv[0, 1])
+            u, w = float(uv[0, 0]) + 0.5, float(uv[0, 1]) + 0.5
             if not (z[0] > 0 and 0 <= u < v.width and 0 <= w < v.height):
                 continue
             elems.append((int(vi), u, w))
@@ -152,13 +160,14 @@ def write_colmap_workspace(views: Sequence[View], points: np.ndarray,
     cam_lines, img_lines = [], []
     for i, v in enumerate(views):
         K = v.K
-        cam_lines.append(f"{i + 1} PINHOLE {v.width} {v.height} {K[0, 0]!r} {K[1, 1]!r} "
-                         f"{K[0, 2]!r} {K[1, 2]!r}")
+        cam_lines.append(f"{i + 1} PINHOLE {v.width} {v.height} "
+                         f"{_num(K[0, 0])} {_num(K[1, 1])} {_num(K[0, 2] + 0.5)} "
+                         f"{_num(K[1, 2] + 0.5)}")
         name = f"{image_stem(i, v)}.png"
         q, t = _quat_wxyz(v.R), np.asarray(v.t, float).reshape(3)
-        img_lines.append(f"{i + 1} {' '.join(repr(float(x)) for x in q)} "
-                         f"{' '.join(repr(float(x)) for x in t)} {i + 1} {name}")
-        img_lines.append(" ".join(f"{u!r} {w!r} {pid}" for u, w, pid in obs[i]))
+        img_lines.append(f"{i + 1} {' '.join(map(_num, q))} {' '.join(map(_num, t))} "
+                         f"{i + 1} {name}")
+        img_lines.append(" ".join(f"{_num(u)} {_num(w)} {pid}" for u, w, pid in obs[i]))
         if v.image is None:
             raise ReconstructionError(f"view {v.name} has no image to hand to OpenMVS",
                                       fix="build the views with their images loaded")
@@ -169,7 +178,7 @@ def write_colmap_workspace(views: Sequence[View], points: np.ndarray,
         x, y, z = P[p]
         r, g, b = (int(c) for c in cols[p])
         track = " ".join(f"{iid} {k}" for iid, k in pt)
-        pts_lines.append(f"{pid} {x!r} {y!r} {z!r} {r} {g} {b} 0 {track}")
+        pts_lines.append(f"{pid} {_num(x)} {_num(y)} {_num(z)} {r} {g} {b} 0 {track}")
 
     (sparse / "cameras.txt").write_text(
         "# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n" + "\n".join(cam_lines) + "\n")

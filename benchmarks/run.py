@@ -1,0 +1,131 @@
+"""Entry point: `python -m benchmarks.run --suite quick|standard|sparse|accuracy|ablation|scaling`.
+
+Each suite writes its results to results/<suite>-<time>.json and rewrites its section(s) of
+README.md (between <!-- BEGIN:name --> and <!-- END:name -->) and its plots in plots/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from . import ablation, accuracy, quick, scaling, sparse
+from .common import ROOT, SUITE_SCENES, log, scene
+from .report import Sink, fmt, machine, save, stamp, update_section
+
+SUITES = ("quick", "standard", "sparse", "accuracy", "ablation", "scaling")
+SPARSE_SCENES = ("donut",)
+ABLATION_SCENES = ("donut",)
+ABLATION_FRAMES = 160
+"""A longer capture than the suite's 80 frames, so that --frame-skip 20 still keeps 8."""
+
+
+def _names(text: str | None, default) -> list[str]:
+    return [s for s in text.split(",") if s] if text else list(default)
+
+
+def _size(text: str | None) -> dict:
+    if not text:
+        return {}
+    w, h = (int(v) for v in text.lower().split("x"))
+    return {"width": w, "height": h}
+
+
+def _finish(sink: Sink, suite: str, data: dict, t0: float) -> dict:
+    data["machine"] = machine()
+    data["wall_s"] = round(time.perf_counter() - t0, 1)
+    log(f"{suite}: results in {save(sink, suite, data)}")
+    return data
+
+
+def _rerender(sink: Sink, suite: str) -> int:
+    def latest(name: str) -> dict | None:
+        p = sink.results / f"{name}-latest.json"
+        return json.loads(p.read_text()) if p.exists() else None
+
+    simple = {"quick": quick.section, "scaling": scaling.section, "ablation": ablation.section}
+    if suite in simple:
+        data = latest(suite)
+        if data:
+            update_section(sink.readme, suite, simple[suite](data, sink))
+        return 0 if data else 1
+    sp, acc = latest("sparse"), latest("accuracy")
+    if sp and suite in ("standard", "sparse"):
+        update_section(sink.readme, "sparse", sparse.section(sp))
+    if acc and suite in ("standard", "accuracy"):
+        update_section(sink.readme, "accuracy", accuracy.section(acc, sink, sp))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__)
+    ap.add_argument("--suite", choices=SUITES, default="quick")
+    ap.add_argument("--scenes", help="comma-separated dev-suite presets (default: per suite)")
+    ap.add_argument("--repeats", type=int, help="runs per scene (standard 3, others 1)")
+    ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench",
+                    help="folder for the run workspaces (default out/bench)")
+    ap.add_argument("--baseline-scenes", help="scenes that also get the separate-method runs "
+                    f"and baseline (a) (default {','.join(accuracy.BASELINE_SCENES)})")
+    ap.add_argument("--sparse-scenes", help=f"default {','.join(SPARSE_SCENES)}")
+    ap.add_argument("--max-frames", type=int, default=320, help="scaling: largest frame count")
+    ap.add_argument("--frames", type=int, help="override every scene's frame count (smoke "
+                    "tests: writes data/bench variants)")
+    ap.add_argument("--size", help="override every scene's image size, e.g. 400x300")
+    ap.add_argument("--from-results", action="store_true", help="only rewrite the README "
+                    "sections and plots from results/<suite>-latest.json (no runs)")
+    ap.add_argument("--readme", type=Path, help="write README/plots/results beside this file "
+                    "instead of benchmarks/ (smoke tests)")
+    a = ap.parse_args(argv)
+    sink = Sink(a.readme)
+    over = {**({"frames": a.frames} if a.frames else {}), **_size(a.size)}
+    repeats = a.repeats or (3 if a.suite == "standard" else 1)
+    work = a.out.resolve()
+    t0 = time.perf_counter()
+    if a.from_results:
+        return _rerender(sink, a.suite)
+
+    if a.suite == "quick":
+        bs = scene(_names(a.scenes, ["demo"])[0], **over)
+        data = _finish(sink, "quick", quick.run(bs, work, repeats), t0)
+        update_section(sink.readme, "quick", quick.section(data, sink))
+        return 0
+    if a.suite == "scaling":
+        preset = _names(a.scenes, [scaling.PRESET])[0]
+        data = _finish(sink, "scaling", scaling.run(work, preset=preset, max_frames=a.max_frames,
+                                                    repeats=repeats), t0)
+        update_section(sink.readme, "scaling", scaling.section(data, sink))
+        return 0
+    if a.suite == "ablation":
+        scenes = [scene(n, **(over or {"frames": ABLATION_FRAMES}))
+                  for n in _names(a.scenes, ABLATION_SCENES)]
+        data = _finish(sink, "ablation", ablation.run(scenes, work), t0)
+        update_section(sink.readme, "ablation", ablation.section(data, sink))
+        return 0
+
+    sp = None
+    if a.suite in ("standard", "sparse"):
+        names = _names(a.sparse_scenes or (a.scenes if a.suite == "sparse" else None),
+                       SPARSE_SCENES)
+        sp = _finish(sink, "sparse", sparse.run([scene(n, **over) for n in names], work),
+                     time.perf_counter())
+        update_section(sink.readme, "sparse", sparse.section(sp))
+    if a.suite in ("standard", "accuracy"):
+        scenes = [scene(n, **over) for n in _names(a.scenes, SUITE_SCENES)]
+        base = tuple(_names(a.baseline_scenes, accuracy.BASELINE_SCENES))
+        t1 = time.perf_counter()
+        acc = _finish(sink, "accuracy", accuracy.run(scenes, repeats, work, base, sp), t1)
+        update_section(sink.readme, "accuracy", accuracy.section(acc, sink, sp))
+    if a.suite == "standard":
+        m = machine()
+        update_section(sink.readme, "standard", f"{stamp(m)}\n\nLast `--suite standard`: "
+                       f"{len(scenes)} scenes × {repeats} repeats, baseline subset "
+                       f"{', '.join(acc['baseline_scenes']) or 'none'}, sparse benchmark on "
+                       f"{', '.join(r['scene'] for r in sp['runs'][::2])}; "
+                       f"{fmt((time.perf_counter() - t0) / 60, 1)} min in all.")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
