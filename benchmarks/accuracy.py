@@ -42,6 +42,19 @@ def run(scenes: list[BenchScene], repeats: int, workdir: Path,
             "baseline_scenes": [s.name for s in chosen]}
 
 
+def merge(old: dict, new: dict) -> dict:
+    """`new` plus the records of `old` for scenes that `new` did not run (--merge): a suite
+    can be completed scene by scene without rerunning what was measured already."""
+    redone = {r["scene"] for r in new["runs"]}
+    out = dict(new)
+    for key in ("runs", "methods", "baseline"):
+        out[key] = [r for r in old.get(key, []) if r["scene"] not in redone] + new[key]
+    out["baseline_scenes"] = list(dict.fromkeys(
+        [s for s in old.get("baseline_scenes", []) if s not in redone] + new["baseline_scenes"]))
+    out["machines"] = old.get("machines", [old["machine"]]) + [new["machine"]]
+    return out
+
+
 def _ok(rs: list[dict]) -> list[dict]:
     return [r for r in rs if "failed" not in r]
 
@@ -70,16 +83,18 @@ def per_scene(data: dict) -> list[dict]:
     return out
 
 
-def _scene_table(rows: list[dict], repeats: int) -> str:
-    heads = ["scene", "GT mL", f"estimate mL (n={repeats})", "error %", "per item %",
+def _scene_table(rows: list[dict]) -> str:
+    heads = ["scene", "GT mL", "runs", "estimate mL", "error %", "per item %",
              CHAMFER_HEAD, "method", "seconds", "peak MB", "registered"]
     body = []
     for s in rows:
         if "volume" not in s:
-            body.append([s["scene"], s["gt_volume_ml"], f"failed: {s['failed'][0]}"] + [""] * 7)
+            body.append([s["scene"], s["gt_volume_ml"], s["runs"],
+                         f"failed: {s['failed'][0]}"] + [""] * 7)
             continue
         items = " / ".join(f"{e:+.2f}" for e in s["item_errors"] if e is not None)
-        body.append([s["scene"], s["gt_volume_ml"], pm(*s["volume"]), pm(*s["error"]),
+        runs = f"{s['runs'] - len(s['failed'])}/{s['runs']}" if s["failed"] else s["runs"]
+        body.append([s["scene"], s["gt_volume_ml"], runs, pm(*s["volume"]), pm(*s["error"]),
                      items if len(s["item_errors"]) > 1 else "", s["chamfer"],
                      ", ".join(s["methods"]), pm(*s["seconds"], nd=1), fmt(s["peak_mb"], 0),
                      s["registered"]])
@@ -136,6 +151,9 @@ def _pipeline_ratio(data: dict, rows: list[dict], sparse: dict | None) -> list[s
                      f"(target ≤ {TARGET_PIPELINE_RATIO}× {'✅' if ok_t else '❌'}); peak "
                      f"{s['peak_mb']:.0f} MB (target ≤ {TARGET_PEAK_MB} MB "
                      f"{'✅' if ok_m else '❌'})")
+    if lines and sparse and "machine" in sparse:
+        lines.append(f"\n(plain COLMAP times from the sparse benchmark of "
+                     f"{sparse['machine']['date']}, or from baseline (a)'s SfM)")
     return lines or ["- (no plain-COLMAP sparse time in this run: run the standard suite)"]
 
 
@@ -145,10 +163,11 @@ def section(data: dict, sink: Sink, sparse: dict | None = None) -> str:
     m_all = mape(r["error_pct"] for r in _ok(data["runs"]))
     m_scene = mape(s["error"][0] for s in ok)
     spreads = [(s["scene"], s["spread_pct"]) for s in ok if s.get("spread_pct") is not None]
-    parts = [stamp(data["machine"]),
-             f"#### Per scene: ours, default preset, `--method auto`, {data['repeats']} run(s) "
-             "each in fresh workspaces (mean ± std)",
-             _scene_table(rows, data["repeats"]),
+    stamps = dict.fromkeys(stamp(m) for m in data.get("machines", [data["machine"]]))
+    parts = ["\n".join(f"- {s}" if len(stamps) > 1 else s for s in stamps),
+             "#### Per scene: ours, default preset, `--method auto`, each run in a fresh "
+             "workspace (mean ± std over the runs)",
+             _scene_table(rows),
              f"**MAPE** over {len(ok)} scenes (mean errors): **{fmt(m_scene)} %** "
              f"(accuracy {fmt(None if m_scene is None else 100 - m_scene)} %); over all "
              f"{len(_ok(data['runs']))} runs: {fmt(m_all)} %. {CHAMFER_NOTE}"]

@@ -40,10 +40,14 @@ def _finish(sink: Sink, suite: str, data: dict, t0: float) -> dict:
     return data
 
 
+def _latest(sink: Sink, name: str) -> dict | None:
+    p = sink.results / f"{name}-latest.json"
+    return json.loads(p.read_text()) if p.exists() else None
+
+
 def _rerender(sink: Sink, suite: str) -> int:
     def latest(name: str) -> dict | None:
-        p = sink.results / f"{name}-latest.json"
-        return json.loads(p.read_text()) if p.exists() else None
+        return _latest(sink, name)
 
     simple = {"quick": quick.section, "scaling": scaling.section, "ablation": ablation.section}
     if suite in simple:
@@ -73,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, help="override every scene's frame count (smoke "
                     "tests: writes data/bench variants)")
     ap.add_argument("--size", help="override every scene's image size, e.g. 400x300")
+    ap.add_argument("--merge", action="store_true", help="accuracy: keep the latest results "
+                    "of the scenes not run now (complete a suite scene by scene)")
     ap.add_argument("--from-results", action="store_true", help="only rewrite the README "
                     "sections and plots from results/<suite>-latest.json (no runs)")
     ap.add_argument("--readme", type=Path, help="write README/plots/results beside this file "
@@ -115,7 +121,16 @@ def main(argv: list[str] | None = None) -> int:
         scenes = [scene(n, **over) for n in _names(a.scenes, SUITE_SCENES)]
         base = tuple(_names(a.baseline_scenes, accuracy.BASELINE_SCENES))
         t1 = time.perf_counter()
-        acc = _finish(sink, "accuracy", accuracy.run(scenes, repeats, work, base, sp), t1)
+        if sp is None:
+            # a standalone accuracy run still compares with the last sparse benchmark (and
+            # lends baseline (a) its COLMAP model while that workspace exists)
+            sp = _latest(sink, "sparse")
+        old = _latest(sink, "accuracy") if a.merge else None
+        acc = accuracy.run(scenes, repeats, work, base, sp)
+        acc = _finish(sink, "accuracy", acc, t1)
+        if old:
+            acc = accuracy.merge(old, acc)
+            save(sink, "accuracy", acc)
         update_section(sink.readme, "accuracy", accuracy.section(acc, sink, sp))
     if a.suite == "standard":
         m = machine()

@@ -262,6 +262,18 @@ def test_json_prints_only_json(good_run):
     assert good_run.stderr == ""
 
 
+def test_json_mode_sends_stray_output_to_stderr():
+    # what --json wraps the run in; a C++ library printing through fd 1 is the real case
+    code = ("import os, json\nfrom vole_mvs.progress import stdout_to_stderr\n"
+            "with stdout_to_stderr():\n    os.write(1, b'native printf\\n')\n"
+            "    print('python print')\nprint(json.dumps({'volume_ml': 1.5}))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=vole_env())
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout) == {"volume_ml": 1.5}
+    assert "native printf" in p.stderr and "python print" in p.stderr
+
+
 def test_non_interactive_progress_is_plain_lines(good_run, tmp_path):
     out = good_run.copy(tmp_path / "out")
     r = run_vole("reconstruct", good_run.scene, "--out", out)

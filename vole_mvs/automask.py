@@ -79,7 +79,9 @@ class AutoMaskSettings:
     zncc_above: float = 0.7
     """Above the table: both match best at some height at least this well..."""
     zncc_gain: float = 0.3
-    """...and by this much better than at height 0."""
+    """...and by this much better than at height 0 (on the table: at 0 by this much better
+    than at any height of `on_table_clear_m` or more)."""
+    on_table_clear_m: float = 0.006
     sweep_step_px: float = 1.0
     """Height steps of the sweep move the neighbours' pixels by about this much."""
     evidence_max_side: int = 256
@@ -96,10 +98,23 @@ class AutoMaskSettings:
     """Round 2: the hull silhouette eroded by this is fixed to the food (0 = off: a hull
     fills holes and concavities no silhouette shows)."""
     strict_final: bool = True
-    """Finish with `_strict_hull` instead of the tolerant hull's silhouettes."""
+    """Finish with the hull of the mended masks (see `_mended`) instead of the tolerant
+    hull's silhouettes."""
+    final_min_fraction: float = 1.0
+    """Share of the views that must agree in that final hull."""
+    mend_strip_frac: float = 0.5
+    """A thin missed strip spanning this share of the silhouette's size (square root of its
+    area) is mended too (0 = only thick pieces)."""
     find_holes: bool = True
     """Look for the table seen through holes in the items (see `interior_table`)."""
+    base_band_px: int = 4
+    """Pixels this close to evidence of the food are never taken as surely table (the
+    item's lowest millimetres match the table's homography too)."""
     hole_margin_px: int = 4
+    hole_clear_px: float = 2.5
+    hole_gain: float = 0.05
+    """What is seen through a hole must match the table better than a plane this many pixels
+    of parallax above it (close views barely see parallax)."""
     hole_min_px: int = 4
     threads: int = 2
 
@@ -222,14 +237,14 @@ def find_items(model: SparseModel, views: list[View], s: AutoMaskSettings) -> _I
 def _polygon_mask(shape, uv: np.ndarray) -> np.ndarray:
     m = np.zeros(shape, np.uint8)
     if len(uv) >= 3:
-        hull = cv2.convexHull((uv - 0.5).astype(np.float32))
+        hull = cv2.convexHull(uv.astype(np.float32))
         cv2.fillConvexPoly(m, np.round(hull * 16).astype(np.int32), 1, cv2.LINE_8, shift=4)
     return m
 
 
 def _stamp(m: np.ndarray, uv: np.ndarray, value: int, r: int) -> None:
     h, w = m.shape
-    ij = np.round(uv - 0.5).astype(int)
+    ij = np.round(uv).astype(int)
     ij = ij[(ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)]
     if len(ij) == 0:
         return
@@ -297,15 +312,24 @@ def _grabcut(view: View, prior: np.ndarray, fg_seeds: np.ndarray, bg_seeds: np.n
     # far outside the prior is surely background: the prior already contains the item
     near = cv2.dilate(grow.astype(np.uint8), _disk(max(1, int(round(0.3 * m * f))))) > 0
     gc[~near] = cv2.GC_BGD
-    gc[on] = cv2.GC_BGD
-    if table is not None:
-        gc[shrink(table.astype(np.uint8)) > 0] = cv2.GC_BGD
-    gc[other & ~on] = cv2.GC_PR_BGD
     r = max(1, int(round(s.seed_radius_px * f)))
     off_xy = np.array([x0, y0], float)
-    _stamp(gc, (bg_seeds - off_xy) * f, cv2.GC_BGD, r)
+
+    def to_small(uv):
+        # pixel centres at integers: a crop shrunk by f maps u to (u + 0.5) f - 0.5
+        return (uv - off_xy + 0.5) * f - 0.5
+
     seeds = np.zeros_like(gc)
-    _stamp(seeds, (fg_seeds - off_xy) * f, 1, r)
+    _stamp(seeds, to_small(fg_seeds), 1, r)
+    # The item's lowest millimetres match the table's homography too: never call what is
+    # next to the food's evidence surely table.
+    base = cv2.dilate(((seeds > 0) | off).astype(np.uint8),
+                      _disk(max(1, int(round(s.base_band_px * f))))) > 0
+    gc[on & ~base] = cv2.GC_BGD
+    if table is not None:
+        gc[shrink(table.astype(np.uint8)) > 0] = cv2.GC_BGD
+    gc[other & (gc != cv2.GC_BGD)] = cv2.GC_PR_BGD
+    _stamp(gc, to_small(bg_seeds), cv2.GC_BGD, r)
     samples = ((seeds > 0) | off) & ~other & (gc != cv2.GC_BGD)
     if s.colour_init:
         _colour_init(small, gc, samples, s.colour_bins)
@@ -345,7 +369,8 @@ def _disk(r: int) -> np.ndarray:
 
 
 def raster_triangles(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Pixels whose centres lie in any of the triangles `uv` (T, 3, 2), COLMAP pixel coords.
+    """Pixels whose centres lie in any of the triangles `uv` (T, 3, 2), in View pixel
+    coordinates (OpenCV's: pixel (row r, col c) has its centre at (c, r)).
 
     Exact centre sampling, not cv2.fillPoly: that also fills every pixel an edge touches,
     which on a mesh of pixel-sized triangles grows the silhouette by ~half a pixel all round
@@ -353,8 +378,8 @@ def raster_triangles(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """
     h, w = shape
     out = np.zeros(h * w, bool)
-    lo = np.ceil(uv.min(1) - 0.5).astype(np.int64)
-    hi = np.floor(uv.max(1) - 0.5).astype(np.int64)
+    lo = np.ceil(uv.min(1)).astype(np.int64)
+    hi = np.floor(uv.max(1)).astype(np.int64)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, [w - 1, h - 1])
     size = np.maximum(hi - lo + 1, 0).max(1)
@@ -366,8 +391,8 @@ def raster_triangles(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         o = lo[sel]
         g = np.arange(n)
         gx, gy = np.meshgrid(g, g)
-        px = o[:, 0, None] + gx.ravel() + 0.5
-        py = o[:, 1, None] + gy.ravel() + 0.5
+        px = (o[:, 0, None] + gx.ravel()).astype(np.float64)
+        py = (o[:, 1, None] + gy.ravel()).astype(np.float64)
         a, b, c = t[:, 0], t[:, 1], t[:, 2]
 
         def edge(p, q, _px=px, _py=py):
@@ -415,19 +440,25 @@ def _plane_homography(vi: View, vj: View, plane: Plane) -> np.ndarray:
     di = plane.offset - ni @ vi.t
     Rij = vj.R @ vi.R.T
     tij = vj.t - Rij @ vi.t
-    H = vj.K @ (Rij - np.outer(tij, ni) / di) @ np.linalg.inv(vi.K)
-    shift = np.array([[1.0, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
-    return np.linalg.inv(shift) @ H @ shift
+    return vj.K @ (Rij - np.outer(tij, ni) / di) @ np.linalg.inv(vi.K)
 
 
-def _zncc(a: np.ndarray, b: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    def mean(x):
-        return cv2.boxFilter(x, -1, (k, k))
+class _Window:
+    """Windowed statistics of a reference image, reused against many others (ZNCC)."""
 
-    ma, mb = mean(a), mean(b)
-    va = mean(a * a) - ma * ma
-    vb = mean(b * b) - mb * mb
-    return (mean(a * b) - ma * mb) / np.sqrt(np.maximum(va * vb, 1e-6)), va, vb
+    def __init__(self, a: np.ndarray, k: int):
+        self.a, self.k = a, k
+        self.ma = self._mean(a)
+        self.va = self._mean(a * a) - self.ma * self.ma
+
+    def _mean(self, x):
+        return cv2.boxFilter(x, -1, (self.k, self.k))
+
+    def zncc(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mb = self._mean(b)
+        vb = self._mean(b * b) - mb * mb
+        z = (self._mean(self.a * b) - self.ma * mb) / np.sqrt(np.maximum(self.va * vb, 1e-6))
+        return z, vb
 
 
 def plane_evidence(view: View, others: list[View], plane: Plane, x0: int, y0: int, f: float,
@@ -455,9 +486,11 @@ def plane_evidence(view: View, others: list[View], plane: Plane, x0: int, y0: in
     grey = grey or _grey
     a = cv2.warpPerspective(grey(view), A, (w, h), flags=flags)
     k = s.zncc_window
-    tex_a = _zncc(a, a, k)[1] > s.texture_var_min
+    win = _Window(a, k)
+    tex_a = win.va > s.texture_var_min
     best = np.full((h, w), -np.inf, np.float32)
     best_h = np.zeros((h, w), np.float32)
+    high = np.full((h, w), -np.inf, np.float32)
     at0 = None
     for hk in heights:
         pl = Plane(plane.normal, plane.offset - hk)
@@ -467,7 +500,7 @@ def plane_evidence(view: View, others: list[View], plane: Plane, x0: int, y0: in
             g = grey(o)
             b = cv2.warpPerspective(g, M, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT,
                                     borderValue=0)
-            z, _, var_b = _zncc(a, b, k)
+            z, var_b = win.zncc(b)
             z[var_b <= s.texture_var_min] = -1.0
             score = z if score is None else np.minimum(score, z)
         if at0 is None:
@@ -475,7 +508,11 @@ def plane_evidence(view: View, others: list[View], plane: Plane, x0: int, y0: in
         better = score > best
         best[better] = score[better]
         best_h[better] = hk
-    on = tex_a & (at0 > s.zncc_min)
+        if hk >= s.on_table_clear_m:
+            np.maximum(high, score, out=high)
+    # on the table only where the texture is sharp enough to tell: a smooth surface a few
+    # mm up (an item's underside) matches height 0 nearly as well as its own
+    on = tex_a & (at0 > s.zncc_min) & (at0 - high > s.zncc_gain)
     on = cv2.erode(on.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     off = (tex_a & (best > s.zncc_above) & (best_h >= s.min_height_m)
            & (best - at0 > s.zncc_gain))
@@ -493,13 +530,13 @@ def _view_evidence(view: View, others: list[View], plane: Plane, top: float,
     shape = (max(1, round((y1 - y0) * f)), max(1, round((x1 - x0) * f)))
     # height steps that move the neighbours' pixels by about sweep_step_px at this scale
     ys, xs = np.nonzero(region)
-    centre = np.array([xs.mean() - x0 + 0.5, ys.mean() - y0 + 0.5])
+    centre = np.array([xs.mean(), ys.mean(), 1.0])
     shift = 0.0
     for o in others:
         p = []
         for hk in (0.0, 0.01):
             H = _plane_homography(view, o, Plane(plane.normal, plane.offset - hk))
-            q = H @ np.array([centre[0] + x0 - 0.5, centre[1] + y0 - 0.5, 1.0])
+            q = H @ centre
             p.append(q[:2] / q[2])
         shift = max(shift, float(np.linalg.norm(p[1] - p[0])) * 100 * f)  # px per metre
     n = int(np.clip(np.ceil(top * shift / s.sweep_step_px), 4, 48))
@@ -547,15 +584,28 @@ def interior_table(view: View, others: list[View], plane: Plane, sil: np.ndarray
     shape = (y1 - y0, x1 - x0)
     A = np.array([[1.0, 0, x0], [0, 1.0, y0], [0, 0, 1.0]])
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    a = grey(view)[y0:y1, x0:x1]
     k = s.zncc_window
+    win = _Window(np.ascontiguousarray(grey(view)[y0:y1, x0:x1]), k)
     hit = np.zeros(shape, bool)
+    ys, xs = np.nonzero(sil)
+    centre = np.array([xs.mean(), ys.mean(), 1.0])
     for o in others:
-        M = _plane_homography(view, o, plane) @ A
-        b = cv2.warpPerspective(grey(o), M, shape[::-1], flags=flags,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        z, va, vb = _zncc(a, b, k)
-        hit |= (z > s.zncc_min) & (va > s.texture_var_min) & (vb > s.texture_var_min)
+        H0 = _plane_homography(view, o, plane)
+        # a height that moves this neighbour's pixels by hole_clear_px: close views barely see
+        # parallax, so what matches height 0 must also fail to match up there
+        q0, q1 = H0 @ centre, _plane_homography(
+            view, o, Plane(plane.normal, plane.offset - 0.01)) @ centre
+        px_per_m = float(np.linalg.norm(q1[:2] / q1[2] - q0[:2] / q0[2])) * 100
+        clear = float(np.clip(s.hole_clear_px / max(px_per_m, 1e-9), s.on_table_clear_m, 0.03))
+        z = []
+        for hk in (0.0, clear):
+            M = _plane_homography(view, o, Plane(plane.normal, plane.offset - hk)) @ A
+            b = cv2.warpPerspective(grey(o), M, shape[::-1], flags=flags,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            z.append(win.zncc(b))
+        (z0, vb), (z1, _) = z
+        hit |= ((z0 > s.zncc_min) & (z0 - z1 > s.hole_gain) & (win.va > s.texture_var_min)
+                & (vb > s.texture_var_min))
     hit = cv2.erode(hit.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     inner = cv2.erode(sil[y0:y1, x0:x1].astype(np.uint8), _disk(s.hole_margin_px)) > 0
     hit &= inner
@@ -730,7 +780,8 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
                                                               strict=True)]))
             for k in range(n_items)]
     if s.strict_final:
-        hulls = carve(_mended(per_view, priors, evidence, holes), 1.0)
+        hulls = carve(_mended(per_view, priors, evidence, holes, s.mend_strip_frac,
+                              s.base_band_px), s.final_min_fraction)
         priors = silhouettes(hulls)
     masks = [combine(i, [priors[k][i] for k in range(n_items)]) for i in range(len(views))]
     out = [replace(v, mask=m) for v, m in zip(views, masks, strict=True)]
@@ -747,7 +798,7 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
     return out, n_items, info
 
 
-def _mended(per_view, sils, evidence, holes):
+def _mended(per_view, sils, evidence, holes, long_px: float = 0.0, base_px: int = 4):
     """Each GrabCut mask less what the tolerant hull carved (other views' evidence), plus
     the thick pieces it missed that the hull keeps (a failed segmentation) unless this view
     sees the table there (a hole or a gap the hull cannot carve: no view but a few sees
@@ -762,11 +813,21 @@ def _mended(per_view, sils, evidence, holes):
     for k, (ms, ss) in enumerate(zip(per_view, sils, strict=True)):
         item = []
         for i, (m, S) in enumerate(zip(ms, ss, strict=True)):
-            missed = cv2.morphologyEx(((S > 0) & (m == 0)).astype(np.uint8), cv2.MORPH_OPEN,
-                                      k3)
+            gap = ((S > 0) & (m == 0)).astype(np.uint8)
+            missed = cv2.morphologyEx(gap, cv2.MORPH_OPEN, k3)
+            if long_px > 0 and gap.any():
+                # a thin strip missed along much of the outline (a dark underside taken for
+                # its shadow) is a failure too, not the scatter of a blurred edge
+                n, comp, st, _ = cv2.connectedComponentsWithStats(gap, connectivity=8)
+                span = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT])
+                big = (span >= long_px * np.sqrt(max(int((S > 0).sum()), 1))) & (
+                    np.arange(n) > 0)
+                missed |= big[comp].astype(np.uint8)
             if missed.any():
                 n, comp = cv2.connectedComponents(missed, connectivity=8)
                 table = evidence[i][0] if evidence[i] is not None else None
+                if table is not None:
+                    table = table & ~(cv2.dilate(m.astype(np.uint8), _disk(base_px)) > 0)
                 if holes is not None and holes[k][i] is not None:
                     table = holes[k][i] if table is None else table | holes[k][i]
                 if table is not None and n > 1:

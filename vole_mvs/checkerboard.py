@@ -72,7 +72,7 @@ def detect_board(image: np.ndarray, name: str = "") -> Detection | None:
         if f < 1 else grey
     try:
         ok, corners, meta = cv2.findChessboardCornersSBWithMeta(
-            small, (3, 3), cv2.CALIB_CB_LARGER | cv2.CALIB_CB_ACCURACY)
+            small, (3, 3), cv2.CALIB_CB_LARGER)
     except cv2.error:
         return None
     if not ok or corners is None or meta is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import traceback
+from contextlib import nullcontext
 from pathlib import Path
 
 import typer
@@ -66,13 +67,15 @@ def reconstruct(
     """Reconstruct SCENE into OUT: sparse model, metric scale, masks, mesh, volume."""
     from .config import build_conf
     from .pipeline import run
+    from .progress import stdout_to_stderr
 
     try:
         conf = build_conf(preset, method=method, frame_skip=frame_skip, hamming=hamming,
                           blur=blur, min_frames=min_frames, scale_from=scale_from,
                           square_mm=square_mm, factor=scale, mvs=mvs)
-        report = run(scene, out, conf, fmt=fmt, mask_invert=mask_invert, force=force,
-                     quiet=quiet or as_json, console=console)
+        with stdout_to_stderr() if as_json else nullcontext():
+            report = run(scene, out, conf, fmt=fmt, mask_invert=mask_invert, force=force,
+                         quiet=quiet or as_json, console=console)
     except (VoleError, Exception) as err:  # noqa: BLE001 - the CLI owns every exit path
         _fail(err)
         return

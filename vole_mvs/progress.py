@@ -3,8 +3,10 @@ finished stage otherwise (CI logs, pipes), nothing when quiet."""
 
 from __future__ import annotations
 
+import os
+import sys
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, redirect_stdout
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -68,3 +70,27 @@ class Stages:
     def count(self, done: int, total: int) -> None:
         if self._progress is not None and self._task is not None:
             self._progress.update(self._task, completed=done, total=total)
+
+
+@contextmanager
+def stdout_to_stderr():
+    """While a `--json` run computes, whatever writes to stdout (a stray print, a C++
+    library's printf through file descriptor 1) lands on stderr instead, so that stdout
+    carries the JSON document alone."""
+    sys.stdout.flush()
+    try:
+        out_fd, err_fd = sys.stdout.fileno(), sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        # not a real file (a test runner's capture): only Python-level writes can stray
+        with redirect_stdout(sys.stderr):
+            yield
+        return
+    saved = os.dup(out_fd)
+    try:
+        os.dup2(err_fd, out_fd)
+        with redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, out_fd)
+        os.close(saved)

@@ -1,0 +1,182 @@
+"""Masks generated when a capture brings none (vole_mvs/automask.py).
+
+The end-to-end test renders a small capture with its true masks, hides them (a copy without
+masks/ and without `mask_path` entries) and reconstructs the copy with the real pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vole_mvs import automask
+from vole_mvs.colmap.model import SparseModel
+from vole_mvs.mvs.views import View
+
+# An apple, 24 frames at 400x300: small enough for a ~30 s run, large enough that every
+# frame registers and the masks' outlines are a few hundred pixels long.
+SPEC = dict(shapes=("apple",), frames=24, width=400, height=300, seed=21,
+            food_texture="gravel", table_texture="ihc")
+
+
+@pytest.fixture(scope="module")
+def maskless_run(tmp_path_factory):
+    from tools.render_scene import CaptureSpec, render_capture
+    from tools.strip_masks import strip_masks
+    from vole_mvs.config import build_conf
+    from vole_mvs.pipeline import run
+
+    base = tmp_path_factory.mktemp("automask")
+    scene = render_capture(CaptureSpec(layout="transforms", **SPEC), base / "render")
+    bare = strip_masks(scene, base / "bare")
+    out = base / "out"
+    report = run(bare, out, build_conf("default"), quiet=True)
+    return scene, out, report
+
+
+def test_generated_masks_match_the_truth(maskless_run):
+    scene, out, report = maskless_run
+    assert report["mask_source"] == "generated"
+    info = report["mask_info"]
+    assert info["method"] == automask.METHOD and info["items"] == 1
+    truth_dir = scene / "masks"
+    ious = []
+    for p in sorted((out / "automask").glob("*.png")):
+        a = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0
+        b = cv2.imread(str(truth_dir / p.name), cv2.IMREAD_GRAYSCALE) > 127
+        assert a.shape == b.shape  # views are at the capture's size here (no undistortion)
+        ious.append((a & b).sum() / (a | b).sum())
+    transforms = json.loads((scene / "transforms.json").read_text())
+    assert len(ious) == len(transforms["frames"])
+    assert np.mean(ious) >= 0.9, ious
+    assert min(ious) >= 0.8, ious
+
+
+def test_volume_from_generated_masks(maskless_run):
+    _, _, report = maskless_run
+    assert report["gt_volume_ml"] and abs(report["error_pct"]) <= 8.0, report["error_pct"]
+
+
+def test_given_masks_skip_the_automatic_path(good_run):
+    # conftest's good_run reconstructs a capture that has masks
+    assert good_run.report["mask_source"] == "given"
+    assert good_run.report["mask_info"] == {}
+    assert not (good_run.out / "automask").exists()
+
+
+# ------------------------------------------------------------------------- units
+
+
+def _look_at(c, target):
+    z = target - c
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, [0.0, -1.0, 0.0])
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return R, -R @ c
+
+
+def _orbit(n=12, radius=0.3, height=0.2, size=(200, 150), f=180.0):
+    views = []
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        R, t = _look_at(np.array([radius * np.cos(a), height, radius * np.sin(a)]), np.zeros(3))
+        K = np.array([[f, 0, size[0] / 2 - 0.5], [0, f, size[1] / 2 - 0.5], [0, 0, 1]])
+        views.append(View(f"v{k}", K, R, t, size[0], size[1]))
+    return views
+
+
+def test_raster_triangles_samples_pixel_centres():
+    rng = np.random.default_rng(0)
+    tri = rng.uniform(-2, 22, (40, 3, 2))
+    got = automask.raster_triangles(tri, (20, 20))
+    yy, xx = np.mgrid[0:20, 0:20]
+    want = np.zeros((20, 20), bool)
+    for a, b, c in tri:
+        def side(p, q):
+            return (q[0] - p[0]) * (yy - p[1]) - (q[1] - p[1]) * (xx - p[0])
+        e = np.stack([side(a, b), side(b, c), side(c, a)])
+        want |= (e >= 0).all(0) | (e <= 0).all(0)
+    assert np.array_equal(got, want)
+
+
+def test_silhouette_of_a_box_is_its_projection():
+    import trimesh
+
+    box = trimesh.creation.box(extents=(0.06, 0.04, 0.05))
+    v = _orbit(n=1)[0]
+    sil = automask.silhouette(box, v) > 0
+    uv, _ = v.project(np.asarray(box.vertices))
+    hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2)
+    yy, xx = np.mgrid[0:v.height, 0:v.width]
+    inside = np.ones(sil.shape, bool)
+    for p, q in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+        inside &= (q[0] - p[0]) * (yy - p[1]) - (q[1] - p[1]) * (xx - p[0]) >= 0
+    if not inside.any():  # the hull's winding may run the other way
+        inside = np.ones(sil.shape, bool)
+        for p, q in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+            inside &= (q[0] - p[0]) * (yy - p[1]) - (q[1] - p[1]) * (xx - p[0]) <= 0
+    # a box's silhouette is the convex hull of its projected corners
+    assert np.count_nonzero(sil ^ inside) <= 2
+
+
+def _cloud(items, rng):
+    table = np.c_[rng.uniform(-0.25, 0.25, 4000), rng.normal(0, 3e-4, 4000),
+                  rng.uniform(-0.25, 0.25, 4000)]
+    pts = [table]
+    for centre, r in items:
+        d = rng.normal(size=(400, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        blob = np.asarray(centre) + r * d
+        pts.append(blob[blob[:, 1] > 0.003])
+    P = np.vstack(pts)
+    n = len(P)
+    return SparseModel({}, {}, P, np.zeros((n, 3), np.uint8), np.zeros(n),
+                       [np.arange(3)] * n, ["a", "b", "c"])
+
+
+@pytest.mark.parametrize("items", [
+    [((0.0, 0.03, 0.0), 0.035)],
+    [((-0.05, 0.03, 0.0), 0.03), ((0.05, 0.025, 0.01), 0.028)],
+])
+def test_find_items_counts_the_food_on_the_table(items):
+    model = _cloud(items, np.random.default_rng(1))
+    found = automask.find_items(model, _orbit(), automask.AutoMaskSettings())
+    assert len(found.points) == len(items)
+    assert abs(found.plane.normal[1]) > 0.999 and abs(found.plane.offset) < 1e-3
+    centres = sorted(tuple(np.round(model.points[i].mean(0)[[0, 2]], 2)) for i in found.points)
+    want = sorted(tuple(np.round(np.array(c)[[0, 2]], 2)) for c, _ in items)
+    assert np.allclose(centres, want, atol=0.01)
+
+
+def test_no_food_is_a_reconstruction_error():
+    from vole_mvs.errors import ReconstructionError
+
+    model = _cloud([], np.random.default_rng(2))
+    with pytest.raises(ReconstructionError, match="no food"):
+        automask.find_items(model, _orbit(), automask.AutoMaskSettings())
+
+
+def test_masks_are_written_for_inspection(tmp_path):
+    from vole_mvs.workspace import Workspace
+
+    ws = Workspace(tmp_path)
+    ws.prepare()
+    views = [replace(v, mask=np.full((v.height, v.width), k % 3, np.uint8))
+             for k, v in enumerate(_orbit(n=3))]
+    automask._write_pngs(ws, views, 2)
+    files = sorted(p.name for p in (tmp_path / "automask").iterdir())
+    assert files == ["v0.png", "v1.png", "v2.png"]
+    assert not (tmp_path / "automask.partial").exists()
+    # the values a given label mask would carry: readable back as masks/ by vole-mvs
+    from vole_mvs.masks import infer_labels
+
+    labels = infer_labels([tmp_path / "automask" / f for f in files])
+    assert labels.n_items == 2
+    raw = cv2.imread(str(Path(tmp_path / "automask" / "v1.png")), cv2.IMREAD_GRAYSCALE)
+    assert np.array_equal(labels.apply(raw), np.ones_like(raw))
