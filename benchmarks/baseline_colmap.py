@@ -5,8 +5,9 @@ first_octave -1, sequential_matcher, mapper), `model_aligner` to the AR camera c
 the sparse points kept where the masks say food, normals by PCA oriented towards the
 cameras that saw each point, `poisson_mesher`, and trimesh's volume. Where the Poisson mesh
 is open (it is trimmed where the points end, the food's underside is never seen) the volume
-is taken after trimesh's fill_holes, else of the convex hull (of the points where trimming
-left no surface), as a user would; the record says which (`closed_by`).
+is taken after trimesh's fill_holes, else of the convex hull, as a user would; where the
+default trim leaves no surface at all (it does on sparse points) lower trims are tried.
+The record says which (`closed_by`).
 
 Run as a child (`python -m benchmarks.baseline_colmap ROOT WORK`, see `measure`) so its
 time and memory are measured like a `vole-mvs` run.
@@ -28,6 +29,8 @@ from .proc import run_measured
 
 ALIGN_MAX_ERROR_M = 0.03
 NORMAL_K = 16
+TRIMS = (10, 5, 2)
+"""poisson_mesher trims tried in turn (10 is COLMAP's default)."""
 
 
 def _mask_reader(scene):
@@ -83,6 +86,24 @@ def close_for_volume(mesh, pts: np.ndarray):
     if filled.is_watertight:
         return filled, "fill_holes"
     return mesh.convex_hull, "convex_hull"
+
+
+def poisson(ply: Path, work: Path, log: Path) -> Path | None:
+    """colmap poisson_mesher, at its default trim and then lower ones while it is empty.
+
+    The default trim (10) removes every vertex of sparse SfM points (their octree density
+    stays below it: 1.9–7.6 on the donut), leaving an empty mesh; a user would lower it.
+    """
+    from vole_mvs.colmap.binary import run_colmap
+
+    for trim in TRIMS:
+        out = work / f"{ply.stem.replace('points', 'poisson')}_trim{trim}.ply"
+        run_colmap("poisson_mesher", {"input_path": ply, "output_path": out,
+                                      "PoissonMeshing.trim": trim},
+                   log.with_name(f"{log.stem}_trim{trim}.log"))
+        if out.exists() and b"element face 0\n" not in out.read_bytes()[:2000]:
+            return out
+    return None
 
 
 def pipeline(root: Path, work: Path) -> dict:
@@ -143,13 +164,13 @@ def pipeline(root: Path, work: Path) -> dict:
         t0 = time.perf_counter()
         pts = model.points[sel]
         seen_from = np.stack([cams[model.tracks[i]].mean(0) for i in sel])
-        ply, mesh_path = work / f"points_{k}.ply", work / f"poisson_{k}.ply"
+        ply = work / f"points_{k}.ply"
         write_ply(ply, pts, pca_normals(pts, seen_from), model.colors[sel])
-        run_colmap("poisson_mesher", {"input_path": ply, "output_path": mesh_path},
-                   ws.log(f"poisson_mesher_{k}"))
-        if not mesh_path.exists():
-            item["failed"] = "poisson_mesher wrote no mesh (see its log)"
+        mesh_path = poisson(ply, work, ws.log(f"poisson_mesher_{k}"))
+        if mesh_path is None:
+            item["failed"] = "poisson_mesher left no surface at any trim"
             continue
+        item["trim"] = int(mesh_path.stem.rsplit("trim", 1)[1])
         t_mesh += time.perf_counter() - t0
         t0 = time.perf_counter()
         raw = trimesh.load(mesh_path, force="mesh")
@@ -168,7 +189,8 @@ def pipeline(root: Path, work: Path) -> dict:
             "images_registered": info["images_registered"],
             "points_sparse": info["points_sparse"], "items": items,
             "volume_ml": None if None in vols else sum(vols),
-            "closed_by": sorted({it.get("closed_by", "failed") for it in items}),
+            "closed_by": sorted({f"{it['closed_by']} (poisson trim {it['trim']})"
+                                 if "closed_by" in it else "failed" for it in items}),
             "cameras": camera_errors(model, bs.gt)}
 
 

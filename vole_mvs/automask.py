@@ -16,11 +16,13 @@ across views by construction, which is what the hull, dense and point-masking st
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
@@ -677,9 +679,20 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 def generate_masks(views: list[View], model: SparseModel, conf, ws,
                    settings: AutoMaskSettings | None = None
                    ) -> tuple[list[View], int, dict]:
-    """Label masks (1..k) for views without masks; returns the views, k and an info dict."""
+    """Label masks (1..k) for views without masks; returns the views, k and an info dict.
+
+    The masks are written to ``ws.root / "automask"`` (PNGs, with the values a given label
+    mask would carry) and read back instead of recomputed when the views and settings are
+    those they were made from.
+    """
     t0 = time.perf_counter()
     s = settings or AutoMaskSettings()
+    key = _inputs_key(views, model, s)
+    cached = _read_pngs(ws, views, key)
+    if cached is not None:
+        out, n_items, info = cached
+        return out, n_items, {**info, "reused": True,
+                              "seconds": round(time.perf_counter() - t0, 2)}
     found = find_items(model, views, s)
     plane = found.plane
     items = found.points
@@ -785,7 +798,6 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
         priors = silhouettes(hulls)
     masks = [combine(i, [priors[k][i] for k in range(n_items)]) for i in range(len(views))]
     out = [replace(v, mask=m) for v, m in zip(views, masks, strict=True)]
-    _write_pngs(ws, out, n_items)
     info = {"method": METHOD, "items": n_items,
             "points_per_item": [int(len(i)) for i in items],
             "table_points": int(len(found.table)),
@@ -795,6 +807,7 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
             "hull_ml": [round(h.volume_ml, 3) for h in hulls],
             "seconds": round(time.perf_counter() - t0, 2),
             "folder": str(ws.root / "automask")}
+    _write_pngs(ws, out, n_items, {"key": key, "info": info})
     return out, n_items, info
 
 
@@ -841,21 +854,69 @@ def _mended(per_view, sils, evidence, holes, long_px: float = 0.0, base_px: int 
     return out
 
 
-def _write_pngs(ws, views: list[View], n_items: int) -> None:
-    final = ws.root / "automask"
-    tmp = ws.root / "automask.partial"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    # the values a given label mask would carry, so the folder can be reused as masks/
+def _mask_values(n_items: int) -> np.ndarray:
+    """Label -> 8-bit value: those a given label mask would carry (the renderer's too), so
+    the folder can be reused as masks/ and read back by vole-mvs."""
     values = np.zeros(256, np.uint8)
     for k in range(1, n_items + 1):
         values[k] = 255 if n_items == 1 else 128 + round(127 * k / n_items)
-    stems: set[str] = set()
+    return values
+
+
+def _png_names(views: list[View]) -> list[str]:
+    names, stems = [], set()
     for v in views:
         stem = os.path.splitext(os.path.basename(v.name))[0]
         if stem in stems:
             stem = os.path.splitext(v.name)[0].replace("/", "__")
         stems.add(stem)
-        cv2.imwrite(str(tmp / f"{stem}.png"), values[v.mask])
+        names.append(f"{stem}.png")
+    return names
+
+
+def _inputs_key(views: list[View], model: SparseModel, s: AutoMaskSettings) -> str:
+    h = hashlib.sha1(json.dumps(asdict(s), sort_keys=True, default=str).encode())
+    h.update(METHOD.encode())
+    for v in views:
+        h.update(v.name.encode())
+        for a in (v.K, v.R, v.t):
+            h.update(np.round(np.asarray(a, np.float64), 9).tobytes())
+        h.update(np.asarray(v.image.shape).tobytes())
+    h.update(np.round(model.points, 7).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _read_pngs(ws, views: list[View], key: str):
+    folder = ws.root / "automask"
+    try:
+        done = json.loads((folder / "done.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if done.get("key") != key:
+        return None
+    info = done["info"]
+    n_items = int(info["items"])
+    lut = np.zeros(256, np.uint8)
+    for k, val in enumerate(_mask_values(n_items)[1:n_items + 1], start=1):
+        lut[val] = k
+    out = []
+    for v, name in zip(views, _png_names(views), strict=True):
+        m = cv2.imread(str(folder / name), cv2.IMREAD_GRAYSCALE)
+        if m is None or m.shape != (v.height, v.width):
+            return None
+        out.append(replace(v, mask=lut[m]))
+    return out, n_items, info
+
+
+def _write_pngs(ws, views: list[View], n_items: int, done: dict | None = None) -> None:
+    final = ws.root / "automask"
+    tmp = ws.root / "automask.partial"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    values = _mask_values(n_items)
+    for v, name in zip(views, _png_names(views), strict=True):
+        cv2.imwrite(str(tmp / name), values[v.mask])
+    if done is not None:
+        (tmp / "done.json").write_text(json.dumps(done, indent=1, default=str) + "\n")
     shutil.rmtree(final, ignore_errors=True)
     os.replace(tmp, final)

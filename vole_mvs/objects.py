@@ -111,11 +111,14 @@ def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, w
     with st.stage("mesh", f"{len(items)} item(s)"):
         on_table = (dl == 0) & (np.abs(plane.signed_distance(cloud.points)) < 0.003)
         support = cloud.subset(on_table)
+        external = _openmvs_mesh(model, views, ws, len(items), conf) if conf.mvs == "openmvs" \
+            else None
         for k in items:
             area = hulls[k].mesh.area
             food = thin_cloud(cloud.subset(dl == k), area, conf.mesh_max_points)
             ring = thin_cloud(support, 4 * area, conf.mesh_max_points // 3)
-            results.append(_item(k, food, ring, views, plane, hulls[k], conf, warnings))
+            results.append(_item(k, food, ring, views, plane, hulls[k], conf, warnings,
+                                 external))
             meshes.append(results[-1]["mesh"])
 
     tmp = ws.begin(out)
@@ -159,8 +162,22 @@ def thin_cloud(cloud: DenseCloud, area_m2: float, max_points: int) -> DenseCloud
     return cloud.subset(keep)
 
 
+def _openmvs_mesh(model, views, ws: Workspace, n_items: int, conf: ReconstructConf):
+    """The paper's OpenMVS chain (DensifyPointCloud → ReconstructMesh → RefineMesh) on the
+    masked views, in place of the built-in dense stage and graph cut."""
+    from .mvs import openmvs
+
+    if n_items > 1:
+        raise ReconstructionError("--mvs openmvs reconstructs one food item per capture",
+                                  fix="use the built-in --mvs builtin for label masks")
+    work = ws.begin(ws.stage_dir("openmvs", settings_tag({"views": [v.name for v in views],
+                                                          "view_size": conf.view_size})))
+    mesh, _ = openmvs.reconstruct(model, views, work, ws.logs)
+    return mesh
+
+
 def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
-          conf: ReconstructConf, warnings: list[str]) -> dict:
+          conf: ReconstructConf, warnings: list[str], external=None) -> dict:
     alternatives = {"hull_ml": round(hull.volume_ml, 3)}
     gc = None
     refine_log: list = []
@@ -168,9 +185,10 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
         t0 = time.perf_counter()
         stats = MeshStats()
         try:
-            raw = graphcut_mesh(pts.points, (pts.vis_offsets, pts.vis_indices), views,
-                                plane=plane, settings=conf.mesh, stats=stats,
-                                support=(ring.points, (ring.vis_offsets, ring.vis_indices)))
+            raw = external if external is not None else graphcut_mesh(
+                pts.points, (pts.vis_offsets, pts.vis_indices), views, plane=plane,
+                settings=conf.mesh, stats=stats,
+                support=(ring.points, (ring.vis_offsets, ring.vis_indices)))
             refined, refine_log = refine_mesh(raw, conf.refine)
             try:
                 gc = mesh_volume(refined)
@@ -178,6 +196,7 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
                 # A refinement step (hole closing, simplification) can leave a non-manifold
                 # edge in an otherwise closed surface; the mesher's own output is closed.
                 gc = _closed_volume(raw)
+                refine_log = []  # discarded with the refined mesh
                 warnings.append(f"item {k}: the refined mesh was not closed ({e.message}); "
                                 "used the unrefined graph-cut mesh")
             alternatives["graphcut_ml"] = round(gc.volume_ml, 3)
@@ -193,6 +212,8 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
         raise ReconstructionError(f"item {k}: only {len(pts)} dense points on the food",
                                   fix="use --method hull, or capture with more texture/light")
     method, res = choose(conf.method, gc, hull, alternatives, warnings, k)
+    if external is not None and method == "graphcut":
+        method = "openmvs"
     if method == "hull":
         res = mesh_volume(hull.mesh)
     return {"label": k, "volume_ml": round(res.volume_ml, 3), "method": method,
