@@ -133,18 +133,32 @@ def _method_rows(data: dict, rows: list[dict]) -> list[list]:
     return out
 
 
-def _pipeline_ratio(data: dict, rows: list[dict], sparse: dict | None) -> list[str]:
-    colmap_s = {b["scene"]: sum(b["seconds"].get(k, 0) for k in ("database", "extract", "match",
-                                                                  "map"))
-                for b in data["baseline"] if "failed" not in b}
+def _colmap_sparse_s(data: dict, sparse: dict | None) -> dict[str, float]:
+    """Plain COLMAP extract+match+map seconds per scene: the sparse benchmark's, else the
+    SfM of baseline (a)."""
+    out = {b["scene"]: sum(b["seconds"].get(k, 0) for k in ("database", "extract", "match",
+                                                              "map"))
+           for b in data["baseline"] if "failed" not in b}
     for r in (sparse or {}).get("runs", []):
         if r["variant"] == "colmap" and "failed" not in r:
-            colmap_s[r["scene"]] = r["seconds"]["total"] - r["seconds"].get("scale", 0)
+            out[r["scene"]] = r["seconds"]["total"] - r["seconds"].get("scale", 0)
+    return out
+
+
+def pipeline_ratio(data: dict, s: dict, sparse: dict | None) -> float | None:
+    colmap_s = _colmap_sparse_s(data, sparse)
+    if s["scene"] not in colmap_s or "seconds" not in s:
+        return None
+    return s["seconds"][0] / colmap_s[s["scene"]]
+
+
+def _pipeline_ratio(data: dict, rows: list[dict], sparse: dict | None) -> list[str]:
+    colmap_s = _colmap_sparse_s(data, sparse)
     lines = []
     for s in rows:
-        if s["scene"] not in colmap_s or "seconds" not in s:
+        ratio = pipeline_ratio(data, s, sparse)
+        if ratio is None:
             continue
-        ratio = s["seconds"][0] / colmap_s[s["scene"]]
         ok_t, ok_m = ratio <= TARGET_PIPELINE_RATIO, s["peak_mb"] <= TARGET_PEAK_MB
         lines.append(f"- **{s['scene']}**: whole pipeline {s['seconds'][0]:.1f} s vs plain COLMAP "
                      f"sparse (extract+match+map) {colmap_s[s['scene']]:.1f} s = **{ratio:.3f}×** "

@@ -11,9 +11,9 @@ import json
 import time
 from pathlib import Path
 
-from . import ablation, accuracy, quick, scaling, sparse
+from . import ablation, accuracy, quick, scaling, sparse, summary
 from .common import ROOT, SUITE_SCENES, log, scene
-from .report import Sink, fmt, machine, save, stamp, update_section
+from .report import Sink, machine, save, update_section
 
 SUITES = ("quick", "standard", "sparse", "accuracy", "ablation", "scaling")
 SPARSE_SCENES = ("donut",)
@@ -60,6 +60,7 @@ def _rerender(sink: Sink, suite: str) -> int:
         update_section(sink.readme, "sparse", sparse.section(sp))
     if acc and suite in ("standard", "accuracy"):
         update_section(sink.readme, "accuracy", accuracy.section(acc, sink, sp))
+        update_section(sink.readme, "standard", summary.section(sp, acc))
     return 0
 
 
@@ -74,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
                     f"and baseline (a) (default {','.join(accuracy.BASELINE_SCENES)})")
     ap.add_argument("--sparse-scenes", help=f"default {','.join(SPARSE_SCENES)}")
     ap.add_argument("--max-frames", type=int, default=320, help="scaling: largest frame count")
+    ap.add_argument("--skips", help="ablation: --frame-skip values (default "
+                    f"{','.join(map(str, ablation.SKIPS))})")
+    ap.add_argument("--hamming", help="ablation: --hamming values (default 1..12)")
     ap.add_argument("--frames", type=int, help="override every scene's frame count (smoke "
                     "tests: writes data/bench variants)")
     ap.add_argument("--size", help="override every scene's image size, e.g. 400x300")
@@ -106,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.suite == "ablation":
         scenes = [scene(n, **(over or {"frames": ABLATION_FRAMES}))
                   for n in _names(a.scenes, ABLATION_SCENES)]
-        data = _finish(sink, "ablation", ablation.run(scenes, work), t0)
+        skips = tuple(int(v) for v in _names(a.skips, ablation.SKIPS))
+        ham = tuple(int(v) for v in _names(a.hamming, ablation.HAMMING))
+        data = _finish(sink, "ablation", ablation.run(scenes, work, skips, ham), t0)
         update_section(sink.readme, "ablation", ablation.section(data, sink))
         return 0
 
@@ -132,13 +138,8 @@ def main(argv: list[str] | None = None) -> int:
             acc = accuracy.merge(old, acc)
             save(sink, "accuracy", acc)
         update_section(sink.readme, "accuracy", accuracy.section(acc, sink, sp))
-    if a.suite == "standard":
-        m = machine()
-        update_section(sink.readme, "standard", f"{stamp(m)}\n\nLast `--suite standard`: "
-                       f"{len(scenes)} scenes × {repeats} repeats, baseline subset "
-                       f"{', '.join(acc['baseline_scenes']) or 'none'}, sparse benchmark on "
-                       f"{', '.join(r['scene'] for r in sp['runs'][::2])}; "
-                       f"{fmt((time.perf_counter() - t0) / 60, 1)} min in all.")
+    if a.suite in ("standard", "accuracy"):
+        update_section(sink.readme, "standard", summary.section(sp, acc))
     return 0
 
 

@@ -18,7 +18,7 @@ from vole_mvs.config import build_conf
 from vole_mvs.pipeline import run
 from vole_mvs.scale import load_metric_model
 
-SPEC = CaptureSpec(shapes=("apple",), frames=28, width=480, height=360, seed=11)
+SPEC = CaptureSpec(shapes=("loaf",), frames=28, width=480, height=360, seed=11)
 
 
 @pytest.fixture(scope="module")

@@ -65,11 +65,16 @@ class AutoMaskSettings:
     grabcut_max_side: int = 200
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
     grabcut_iterations: int = 5
+    grabcut_iterations_refine: int = 3
+    """Later rounds start from a hull's silhouette, close to the answer: fewer iterations."""
     margin_frac: float = 0.5
     """The crop extends the projected region by this share of its size (background model)."""
     seed_radius_px: float = 2.0
     """Radius, at the view's resolution, of the sure-food / sure-table disk of a seed point."""
     hull: HullSettings = HullSettings(resolution=128, min_fraction=0.9)
+    """The hulls that make the views agree; the masks are the last one's silhouettes."""
+    round_resolution: int = 96
+    """Resolution of the intermediate hulls (their silhouettes only seed the next round)."""
     rounds: int = 2
     """GrabCut → hull rounds: the second starts GrabCut from the first hull's silhouette."""
     plane_cue: bool = True
@@ -380,11 +385,13 @@ def raster_triangles(uv: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """
     h, w = shape
     out = np.zeros(h * w, bool)
-    lo = np.ceil(uv.min(1)).astype(np.int64)
-    hi = np.floor(uv.max(1)).astype(np.int64)
+    # elementwise over the three corners: numpy's min/max along a length-3 axis is slow
+    lo = np.ceil(np.minimum(np.minimum(uv[:, 0], uv[:, 1]), uv[:, 2])).astype(np.int64)
+    hi = np.floor(np.maximum(np.maximum(uv[:, 0], uv[:, 1]), uv[:, 2])).astype(np.int64)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, [w - 1, h - 1])
-    size = np.maximum(hi - lo + 1, 0).max(1)
+    ext = np.maximum(hi - lo + 1, 0)
+    size = np.maximum(ext[:, 0], ext[:, 1])
     keep = size > 0
     uv, lo, size = uv[keep], lo[keep], size[keep]
     for n in np.unique(size):
@@ -662,7 +669,8 @@ def silhouette(mesh, view: View) -> np.ndarray:
     # a closed surface's front faces alone cover its silhouette
     front = fc.normals @ view.center <= fc.offsets
     F = fc.F[front]
-    F = F[(z[F] > 1e-3).all(1)]
+    zf = z > 1e-3
+    F = F[zf[F[:, 0]] & zf[F[:, 1]] & zf[F[:, 2]]]
     if len(F) == 0:
         return np.zeros((view.height, view.width), np.uint8)
     return raster_triangles(uv[F], (view.height, view.width)).astype(np.uint8)
@@ -731,7 +739,10 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
             others = [priors[j][i] for j in range(n_items) if j != k]
             exclude = np.any(others, axis=0) if others else None
             return _grabcut(views[i], priors[k][i], seeds_uv(i, items[k]),
-                            seeds_uv(i, found.table), s, seed=(rnd * n_items + k) * 10007 + i,
+                            seeds_uv(i, found.table),
+                            s if rnd == 0 else replace(
+                                s, grabcut_iterations=s.grabcut_iterations_refine),
+                            seed=(rnd * n_items + k) * 10007 + i,
                             evidence=evidence[i], exclude=exclude,
                             table=None if holes is None else holes[k][i])
 
@@ -739,11 +750,12 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
         flat = _map(one, jobs, s.threads)
         return [flat[k * len(views):(k + 1) * len(views)] for k in range(n_items)]
 
-    def carve(per_item, min_fraction: float):
+    def carve(per_item, min_fraction: float, final: bool = False):
         labels = [combine(i, [per_item[k][i] for k in range(n_items)])
                   for i in range(len(views))]
         probe = [replace(v, mask=m) for v, m in zip(views, labels, strict=True)]
-        hs = replace(s.hull, min_fraction=min_fraction)
+        hs = replace(s.hull, min_fraction=min_fraction,
+                     resolution=s.hull.resolution if final else s.round_resolution)
         out = []
         for k in range(n_items):
             try:
@@ -794,7 +806,7 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
             for k in range(n_items)]
     if s.strict_final:
         hulls = carve(_mended(per_view, priors, evidence, holes, s.mend_strip_frac,
-                              s.base_band_px), s.final_min_fraction)
+                              s.base_band_px), s.final_min_fraction, final=True)
         priors = silhouettes(hulls)
     masks = [combine(i, [priors[k][i] for k in range(n_items)]) for i in range(len(views))]
     out = [replace(v, mask=m) for v, m in zip(views, masks, strict=True)]

@@ -139,14 +139,13 @@ def build_argv(exe: str, command: str, options: dict) -> list[str]:
     return argv
 
 
-def run_colmap(command: str, options: dict, log_path: Path, *, tail_lines: int = 30,
-               timeout: float | None = None) -> float:
-    """Run `colmap COMMAND --k v ...`, stream its output into log_path; return seconds taken.
+def run_logged(argv: list[str], log_path: Path, *, label: str, install_hint: str,
+               env: dict[str, str] | None = None, cwd: Path | None = None,
+               tail_lines: int = 30, timeout: float | None = None) -> float:
+    """Run argv (never through a shell), stream its output into log_path, return seconds.
 
-    Raises ToolError carrying the last output lines when it exits non-zero.
+    Raises ToolError naming `label` with the last meaningful output line when it fails.
     """
-    exe = find_colmap()
-    argv = build_argv(exe, command, options)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     tail: deque[str] = deque(maxlen=tail_lines)
     t0 = time.perf_counter()
@@ -155,11 +154,11 @@ def run_colmap(command: str, options: dict, log_path: Path, *, tail_lines: int =
         log.flush()
         try:
             proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    text=True, env=_env(), errors="replace",
+                                    text=True, env=env, cwd=cwd, errors="replace",
                                     preexec_fn=child_preexec())
         except OSError as e:
-            raise ToolError(f"{exe} cannot be run ({e.strerror})", log=log_path,
-                            fix=INSTALL_HINT) from None
+            raise ToolError(f"{argv[0]} cannot be run ({e.strerror})", log=log_path,
+                            fix=install_hint) from None
         assert proc.stdout is not None
         try:
             for line in proc.stdout:
@@ -175,7 +174,14 @@ def run_colmap(command: str, options: dict, log_path: Path, *, tail_lines: int =
     if rc != 0:
         last = "\n".join(tail)
         how = f"was killed by signal {-rc}" if rc < 0 else f"failed with exit code {rc}"
-        raise ToolError(f"colmap {command} {how} (last output: {last_line(last)})",
-                        tail=last, log=log_path,
-                        fix="the full colmap output is in this log")
+        raise ToolError(f"{label} {how} (last output: {last_line(last)})", tail=last,
+                        log=log_path, fix="the full output is in this log")
     return seconds
+
+
+def run_colmap(command: str, options: dict, log_path: Path, *, tail_lines: int = 30,
+               timeout: float | None = None) -> float:
+    """Run `colmap COMMAND --k v ...` logged to log_path; seconds taken, or ToolError."""
+    argv = build_argv(find_colmap(), command, options)
+    return run_logged(argv, log_path, label=f"colmap {command}", install_hint=INSTALL_HINT,
+                      env=_env(), tail_lines=tail_lines, timeout=timeout)

@@ -20,9 +20,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
-import time
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..colmap.binary import child_preexec, last_line
+from ..colmap.binary import run_logged
 from ..errors import ReconstructionError, ToolError
 from .views import View
 
@@ -264,38 +261,9 @@ def refine_argv(tools: dict[str, str], dense_mvs: Path, mesh_ply: Path, refined_
 def run_tool(argv: list[str], log_path: Path, *, cwd: Path | None = None,
              tail_lines: int = 30, timeout: float | None = None) -> float:
     """Run one OpenMVS tool, its output into `log_path`; ToolError with the tail on failure."""
-    name = Path(argv[0]).name
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    tail: deque[str] = deque(maxlen=tail_lines)
-    t0 = time.perf_counter()
-    with open(log_path, "w") as log:
-        log.write("$ " + " ".join(argv) + "\n")
-        log.flush()
-        try:
-            proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    text=True, errors="replace", cwd=cwd,
-                                    preexec_fn=child_preexec())
-        except OSError as e:
-            raise ToolError(f"{argv[0]} cannot be run ({e.strerror})", log=log_path,
-                            fix=INSTALL_HINT) from None
-        assert proc.stdout is not None
-        try:
-            for line in proc.stdout:
-                log.write(line)
-                tail.append(line.rstrip())
-            rc = proc.wait(timeout=timeout)
-        except BaseException:
-            proc.kill()
-            proc.wait()
-            raise
-        seconds = time.perf_counter() - t0
-        log.write(f"# exit {rc} after {seconds:.1f} s\n")
-    if rc != 0:
-        last = "\n".join(tail)
-        how = f"was killed by signal {-rc}" if rc < 0 else f"failed with exit code {rc}"
-        raise ToolError(f"OpenMVS {name} {how} (last output: {last_line(last)})", tail=last,
-                        log=log_path, fix="the full output is in this log")
-    return seconds
+    return run_logged(argv, log_path, label=f"OpenMVS {Path(argv[0]).name}",
+                      install_hint=INSTALL_HINT, cwd=cwd, tail_lines=tail_lines,
+                      timeout=timeout)
 
 
 def read_mesh(path: Path):
