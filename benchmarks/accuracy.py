@@ -220,7 +220,7 @@ def _plots(data: dict, rows: list[dict], sink: Sink) -> str:
                             "volume error %", "Volume error per scene and method")
     first = [r for r in _ok(data["runs"]) if r.get("repeat") == 0]
     p2 = plots.stage_bars(sink.plot_path("accuracy_stage_seconds"), [r["scene"] for r in first],
-                          [r["seconds"] for r in first], "Seconds per stage (first repeat)")
+                          [plots.split_sfm(r) for r in first], "Seconds per stage (first repeat)")
     return (f"{sink.link(p1, 'error per scene')}\n{sink.link(p2, 'seconds per stage')}\n\n"
             "_hull and graph cut in the plot are the alternatives the `auto` run computed "
             "(same SfM and masks); the table above has the separate runs._")

@@ -10,7 +10,21 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-STAGE_ORDER = ("load", "sfm", "scale", "views", "automask", "masking", "hull", "dense", "mesh")
+STAGE_ORDER = ("load", "sfm extract", "sfm match", "sfm map", "sfm", "scale", "views",
+               "automask", "masking", "hull", "dense", "mesh")
+
+
+def split_sfm(rec: dict) -> dict:
+    """A run's stage seconds with the SfM split into COLMAP's extract / match / map (it is
+    most of the time); "sfm" keeps the rest (database, checks)."""
+    sec = dict(rec["seconds"])
+    parts = rec.get("sfm_seconds") or {}
+    if "sfm" in sec and parts:
+        for k in ("extract", "match", "map"):
+            sec[f"sfm {k}"] = parts.get(k, 0.0)
+        sec["sfm"] = max(sec["sfm"] - sum(parts.get(k, 0.0) for k in ("extract", "match",
+                                                                       "map")), 0.0)
+    return sec
 
 
 def _plain_ticks(axis, at=None) -> None:
@@ -29,7 +43,7 @@ def _plain_ticks(axis, at=None) -> None:
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -56,17 +70,17 @@ def stage_bars(path: Path, labels: list[str], seconds: list[dict], title: str) -
     """Stacked horizontal bars: seconds per pipeline stage for each run."""
     stages = [s for s in STAGE_ORDER if any(s in d for d in seconds)]
     stages += sorted({k for d in seconds for k in d} - set(stages) - {"total"})
-    fig, ax = plt.subplots(figsize=(8, 0.45 * len(labels) + 2.2))
+    fig, ax = plt.subplots(figsize=(8, 0.45 * len(labels) + 1.5))
     left = np.zeros(len(labels))
-    for st in stages:
+    colours = plt.get_cmap("tab20").colors
+    for i, st in enumerate(stages):
         v = np.array([d.get(st, 0.0) for d in seconds], float)
-        ax.barh(labels, v, left=left, label=st)
+        ax.barh(labels, v, left=left, label=st, color=colours[i % len(colours)])
         left += v
     ax.invert_yaxis()
     ax.set_xlabel("seconds")
     ax.set_title(title)
-    ax.legend(fontsize=7, ncol=min(len(stages), 6), loc="upper center",
-              bbox_to_anchor=(0.5, -0.18 - 0.3 / max(len(labels), 1)))
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     return _save(fig, path)
 
 

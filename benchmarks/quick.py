@@ -45,6 +45,7 @@ def section(data: dict, sink: Sink) -> str:
     if first:
         p = plots.stage_bars(sink.plot_path("quick_stage_seconds"),
                              [f"--method {r['method_arg']}" for r in first],
-                             [r["seconds"] for r in first], f"{data['scene']}: seconds per stage")
+                             [plots.split_sfm(r) for r in first],
+                             f"{data['scene']}: seconds per stage")
         parts.append(sink.link(p, "quick: seconds per stage"))
     return "\n\n".join(parts)

@@ -1,17 +1,34 @@
-"""Food masks when the capture brings none: sparse geometry seeds, GrabCut refines, a hull agrees.
+"""Food masks when the capture brings none: sparse geometry finds the food, GrabCut draws it,
+the views vote through a visual hull.
 
 No segmentation model can be shipped, so the masks come from what the reconstruction already
-knows. The capture orbits the food, so the cameras' optical axes converge on it; the support
-plane is fitted from the sparse points, and the food is the sparse points standing above it
-near that convergence point, split into items by clustering their footprints on the table.
-Each item's points, projected into a view, give a region the item covers (their convex hull,
-with their footprints on the plane so the base is in it) and exact seeds: a point the view
-itself observed (its track names the view) is visible there, so its pixel is surely the food;
-an observed table point next to the item is surely background. GrabCut on a reduced crop then
-finds the outline from colour. Single views still err where food and table look alike, so a
-visual hull is carved from all GrabCut masks tolerating a few disagreeing views
-(``min_fraction`` 0.9) and its silhouette, reprojected, is each view's mask: masks that agree
-across views by construction, which is what the hull, dense and point-masking stages need.
+knows, in metric world coordinates with +y up:
+
+1. Items. The capture orbits the food, so the optical axes converge on it. The support plane
+   is fitted to the sparse points; the food is the points standing 4 mm to 25 cm above it near
+   the convergence point, split into items by clustering their footprints on the table
+   (several clusters well apart = several items, labels 1..k, nearest the centre first).
+2. Per view and item, GrabCut on a crop shrunk to <= 200 px, started from: the convex hull of
+   the item's points and their footprints (probably food); the points this view itself
+   observed (their track names it: food, or table, surely visible there); a plane sweep over
+   planes parallel to the table against two neighbour views, which marks texture lying on
+   the table (a cast shadow included: surely background) and texture standing above it
+   (food: colour samples, and a region the points' hull may have missed); and a colour
+   histogram of those sure pixels, so GrabCut's first colour models are not taught table
+   colours by a prior that is a third table.
+3. The views vote: a visual hull carved from the GrabCut masks, tolerating the odd wrong
+   view (min_fraction 0.9), seeds a second GrabCut round from its silhouettes; the table seen
+   through a hole in an item (a ring), matched by a close view through the table's
+   homography, is fixed as background there, since no hull carves what few views see through.
+4. Final masks: each GrabCut mask, less what the tolerant hull carved and plus the thick
+   pieces it missed that the hull keeps (a failed segmentation), carved again with every view
+   agreeing; its silhouettes are the masks. They agree across views by construction, which is
+   what the hull, dense and point-masking stages downstream need, and they do not keep the
+   outward half-pixel a tolerant hull of colour segmentations has (+2 % of volume).
+
+The masks are written as PNGs under ``workspace/automask`` (values as a given label mask
+would carry them, so the folder can be copied to masks/) and reused when the views and
+settings are those they were made from.
 """
 
 from __future__ import annotations
@@ -66,6 +83,9 @@ class AutoMaskSettings:
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
     grabcut_iterations: int = 5
     grabcut_iterations_refine: int = 3
+    grabcut_max_side_refine: int = 200
+    refine_skip_iou: float = 0.97
+    """Later rounds keep a view's mask where it already agrees this well with the hull."""
     """Later rounds start from a hull's silhouette, close to the answer: fewer iterations."""
     margin_frac: float = 0.5
     """The crop extends the projected region by this share of its size (background model)."""
@@ -89,21 +109,17 @@ class AutoMaskSettings:
     """...and by this much better than at height 0 (on the table: at 0 by this much better
     than at any height of `on_table_clear_m` or more)."""
     on_table_clear_m: float = 0.006
-    sweep_step_px: float = 1.0
+    sweep_step_px: float = 1.5
     """Height steps of the sweep move the neighbours' pixels by about this much."""
-    evidence_max_side: int = 256
+    evidence_max_side: int = 200
+    """The sweep runs on the items' crop shrunk to this longest side."""
     texture_var_min: float = 16.0
     """Grey-level variance (8-bit²) a window needs for its match to count."""
-    fg_seeds_hard: bool = False
-    """Food seed pixels stay fixed to the food in GrabCut (else they only teach colours)."""
     colour_init: bool = True
     """Start GrabCut from a colour classification of the prior by the sure pixels."""
     colour_bins: int = 16
     prior_footprint: bool = True
     """Add the items' points dropped onto the plane to the prior region (covers the base)."""
-    hull_core_px: int = 0
-    """Round 2: the hull silhouette eroded by this is fixed to the food (0 = off: a hull
-    fills holes and concavities no silhouette shows)."""
     strict_final: bool = True
     """Finish with the hull of the mended masks (see `_mended`) instead of the tolerant
     hull's silhouettes."""
@@ -168,11 +184,9 @@ def _components(pts2: np.ndarray, eps: float, min_pts: int) -> np.ndarray:
     g = coo_matrix((np.ones(len(cc)), (cc[:, 0], cc[:, 1])), shape=(n, n))
     _, comp = connected_components(g, directed=False)
     labels = np.where(core, comp, -1)
-    for a, b in pairs:
-        if labels[a] < 0 and core[b]:
-            labels[a] = comp[b]
-        elif labels[b] < 0 and core[a]:
-            labels[b] = comp[a]
+    for a, b in ((0, 1), (1, 0)):
+        sel = ~core[pairs[:, a]] & core[pairs[:, b]]
+        labels[pairs[sel, a]] = comp[pairs[sel, b]]
     return labels
 
 
@@ -222,19 +236,16 @@ def find_items(model: SparseModel, views: list[View], s: AutoMaskSettings) -> _I
     ids, counts = np.unique(lab[lab >= 0], return_counts=True)
     if len(ids) == 0:
         raise ReconstructionError("the sparse points above the table form no cluster", fix=fix)
-    # most central among the big ones first; the others are items only when comparably big
+    # items: clusters comparably big to the largest and standing clear of the table (a flat
+    # patch of mis-triangulated table points is neither); nearest the orbit's centre first
     tall = np.array([np.percentile(h[cand[lab == i]], 90) >= 2 * hmin for i in ids])
     big = (counts >= max(s.min_cluster_points, s.item_min_share * counts.max())) & tall
     if not big.any():
         big = counts == counts.max()
     ids, counts = ids[big], counts[big]
-    centr = np.array([np.median(rad[cand[lab == i]]) for i in ids])
-    order = np.lexsort((centr, -counts))
-    items = [cand[lab == ids[i]] for i in order]
-    items.sort(key=lambda idx: float(np.median(rad[idx])))
-    table_near = np.flatnonzero(ok & (np.abs(h) < max(hmin, 3 * plane.threshold
-                                                      if np.isfinite(plane.threshold) else hmin))
-                                & (rad < 1.5 * radius))
+    items = sorted((cand[lab == i] for i in ids), key=lambda idx: float(np.median(rad[idx])))
+    on_table = max(hmin, 3 * plane.threshold) if np.isfinite(plane.threshold) else hmin
+    table_near = np.flatnonzero(ok & (np.abs(h) < on_table) & (rad < 1.5 * radius))
     return _Items(plane, target, items, table_near)
 
 
@@ -340,9 +351,9 @@ def _grabcut(view: View, prior: np.ndarray, fg_seeds: np.ndarray, bg_seeds: np.n
     samples = ((seeds > 0) | off) & ~other & (gc != cv2.GC_BGD)
     if s.colour_init:
         _colour_init(small, gc, samples, s.colour_bins)
+    # Food seeds stay undecided: one mismatched point inside a hole would pin the hole to
+    # the food. They teach colours only.
     gc[samples] = cv2.GC_PR_FGD
-    if s.fg_seeds_hard:
-        gc[(seeds > 0) & (gc != cv2.GC_BGD)] = cv2.GC_FGD
     fgm = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     bgm = (gc == cv2.GC_BGD) | (gc == cv2.GC_PR_BGD)
     if not fgm.any():
@@ -733,15 +744,21 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
             lab[per_item[k] > 0] = k + 1
         return lab
 
-    def segment(priors: list[list[np.ndarray]], rnd: int, holes) -> list[list[np.ndarray]]:
+    def segment(priors: list[list[np.ndarray]], rnd: int, holes,
+                last=None) -> list[list[np.ndarray]]:
         def one(job):
             k, i = job
+            if last is not None and (holes is None or holes[k][i] is None) and _iou(
+                    last[k][i] > 0, priors[k][i] > 0) >= s.refine_skip_iou:
+                # the views already agree here: another GrabCut would redraw the same line
+                return last[k][i]
             others = [priors[j][i] for j in range(n_items) if j != k]
             exclude = np.any(others, axis=0) if others else None
             return _grabcut(views[i], priors[k][i], seeds_uv(i, items[k]),
                             seeds_uv(i, found.table),
                             s if rnd == 0 else replace(
-                                s, grabcut_iterations=s.grabcut_iterations_refine),
+                                s, grabcut_iterations=s.grabcut_iterations_refine,
+                                grabcut_max_side=s.grabcut_max_side_refine),
                             seed=(rnd * n_items + k) * 10007 + i,
                             evidence=evidence[i], exclude=exclude,
                             table=None if holes is None else holes[k][i])
@@ -792,8 +809,9 @@ def generate_masks(views: list[View], model: SparseModel, conf, ws,
     close = close_views(views, np.mean(centres, axis=0))
     holes = None
     rounds = max(1, s.rounds)
+    per_view = None
     for rnd in range(rounds):
-        per_view = segment(priors, rnd, holes)
+        per_view = segment(priors, rnd, holes, per_view)
         hulls = carve(per_view, s.hull.min_fraction)
         priors = silhouettes(hulls)
         if s.plane_cue and s.find_holes:

@@ -10,10 +10,12 @@ up), its centre the origin.
 
 Which detected corner is which is not given by the detector: a board with an odd number of
 squares both ways looks the same turned 180°, a partial detection may be any part of the
-board, and the corner order may be mirrored. The detection with most corners fixes the
-board's grid; a second one, seen from far enough away, is matched to it by the epipolar
-geometry of the SfM poses; every other detection is placed (orientation and offset) where
-the corners triangulated so far reproject best, and only when that placement is unambiguous.
+board (on small squares even every other corner of it), and the corner order may be
+mirrored. The largest grid found in several frames is the board; a second detection of it,
+seen from the most different direction, is matched to the first by the epipolar geometry of
+the SfM poses; every other detection is placed (orientation, offset, stride) where the
+corners triangulated so far reproject best, and only when that placement is unambiguous and
+reprojects within a few pixels — which also drops grids the detector ran into the table.
 
 Pixel convention: COLMAP's pixel centres are at +0.5, OpenCV's at integers; detected corners
 are shifted by +0.5 before they meet the COLMAP cameras.
@@ -398,6 +400,7 @@ def scale_from_detections(model: SparseModel, found: list[Detection], square_m: 
     info = {"scale_source": "checkerboard", **info,
             "checkerboard_frames": len(fit.frames),
             "checkerboard_detected": len(found),
+            "checkerboard_rejected": len(fit.rejected),
             "checkerboard_pattern": [int(cols), int(rows)],
             "checkerboard_square_mm": float(square_mm),
             "checkerboard_reproj_px": round(fit.reproj_rms * focal, 4),

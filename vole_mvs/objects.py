@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict
@@ -58,10 +59,21 @@ def _pad_bounds(lo, hi, plane: Plane, pad: float = 0.12):
     return lo, hi
 
 
+def _masks_digest(views: list[View]) -> str:
+    """Identity of the masks: given ones can be added or edited, generated ones differ from
+    given ones, and a stage reused across that would report the other masks' result."""
+    h = hashlib.sha1()
+    for v in views:
+        h.update(v.name.encode())
+        if v.mask is not None:
+            h.update(np.ascontiguousarray(v.mask).tobytes())
+    return h.hexdigest()[:16]
+
+
 def _dense_stage(views: list[View], bounds, scale_dir: Path, ws: Workspace,
                  conf: ReconstructConf, st) -> DenseCloud:
     key = {"scale": scale_dir.name, "view_size": conf.view_size, "dense": conf.dense,
-           "bounds": [np.round(b, 4).tolist() for b in bounds], "masks": "given"}
+           "bounds": [np.round(b, 4).tolist() for b in bounds], "masks": _masks_digest(views)}
     out = ws.stage_dir("dense", settings_tag(key))
     if ws.is_done(out):
         return DenseCloud.load_ply(out / "dense.ply")
@@ -76,7 +88,8 @@ def _dense_stage(views: list[View], bounds, scale_dir: Path, ws: Workspace,
 
 def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, ws: Workspace,
          conf: ReconstructConf, st) -> dict:
-    key = {"scale": scale_dir.name, "views": [v.name for v in views], "conf": asdict(conf)}
+    key = {"scale": scale_dir.name, "views": [v.name for v in views], "conf": asdict(conf),
+           "masks": _masks_digest(views)}
     out = ws.stage_dir("object", settings_tag(key))
     if ws.is_done(out):
         return _load_result(out, ws)
