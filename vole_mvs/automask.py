@@ -83,10 +83,13 @@ class AutoMaskSettings:
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
     grabcut_iterations: int = 5
     grabcut_iterations_refine: int = 3
-    grabcut_max_side_refine: int = 200
-    refine_skip_iou: float = 0.97
-    """Later rounds keep a view's mask where it already agrees this well with the hull."""
     """Later rounds start from a hull's silhouette, close to the answer: fewer iterations."""
+    grabcut_max_side_refine: int = 320
+    """...and at a finer scale: an outline upsampled from a 200 px crop wobbles by a pixel,
+    and the final hull, where every view must agree, takes the innermost wobble (-3 % on a
+    banana at 640 px views; at 320 px its hull matches the true masks' within 1 %)."""
+    refine_skip_iou: float = 0.99
+    """Later rounds keep a view's mask where it already agrees this well with the hull."""
     margin_frac: float = 0.5
     """The crop extends the projected region by this share of its size (background model)."""
     seed_radius_px: float = 2.0
