@@ -51,9 +51,24 @@ def _colmap_version() -> str:
         return "unknown"
 
 
+def _git() -> str:
+    """Commit of the code measured (+dirty when the tree has changes): vole_mvs moves on."""
+    import subprocess
+
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, text=True,
+                             capture_output=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "vole_mvs"],
+                               cwd=HERE.parent, text=True, capture_output=True,
+                               timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{rev}{'+dirty' if dirty else ''}" if rev else "unknown"
+
+
 def machine() -> dict:
     return {"platform": platform.platform(), "cpus": os.cpu_count(), "cpu_model": cpu_model(),
-            "python": platform.python_version(), "colmap": _colmap_version(),
+            "python": platform.python_version(), "colmap": _colmap_version(), "git": _git(),
             # other work on the machine slows every number here: say how busy it was
             "load_avg": [round(v, 2) for v in os.getloadavg()],
             "date": dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")}
@@ -62,8 +77,10 @@ def machine() -> dict:
 def stamp(m: dict) -> str:
     load = m.get("load_avg")
     busy = f", load average {load[1]:.1f} (5 min) when it ended" if load else ""
+    code = f", vole-mvs {m['git']}" if "git" in m else ""
     return (f"_Measured {m['date']} on {m['cpu_model']}, {m['cpus']} CPUs, {m['platform']}, "
-            f"Python {m['python']}{', COLMAP ' + m['colmap'] if 'colmap' in m else ''}{busy}._")
+            f"Python {m['python']}{', COLMAP ' + m['colmap'] if 'colmap' in m else ''}{code}"
+            f"{busy}._")
 
 
 def save(sink: Sink, suite: str, data: dict) -> Path:

@@ -68,17 +68,17 @@ def _axis(data: dict, axis: str) -> list[tuple[float, dict]]:
 
 def section(data: dict, sink: Sink) -> str:
     heads = ["frames", "size", "total s", "sfm s", "dense s", "mesh s", "peak MB",
-             "registered", "error %"]
+             "registered", "error %", "method"]
     rows = []
     for r in sorted(data["runs"], key=lambda r: (r["frames"], r["width"], r["repeat"])):
         size = f"{r['width']}×{r['height']}"
         if "failed" in r:
-            rows.append([r["frames"], size, f"failed: {r['failed']}"] + [""] * 6)
+            rows.append([r["frames"], size, f"failed: {r['failed']}"] + [""] * 7)
             continue
         s = r["seconds"]
         rows.append([r["frames"], size, s["total"], s.get("sfm"), s.get("dense"), s.get("mesh"),
                      fmt(r["peak_mb"], 0), f"{r['images_registered']}/{r['images_total']}",
-                     r["error_pct"]])
+                     r["error_pct"], r["method"]])
     parts = [stamp(data["machine"]), f"Preset `{data['preset']}`, default settings, one fresh "
              "workspace per run.", table(heads, rows)]
     growth = []
