@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .common import BenchScene, env, fresh
-from .metrics import chamfer_mm, error_pct
+from .metrics import chamfer_or_error, error_pct
 from .proc import run_measured
 
 ALIGN_MAX_ERROR_M = 0.03
@@ -217,10 +217,7 @@ def measure(bs: BenchScene, work: Path, *, sfm_from: Path | None = None,
     rec.update(json.loads(res.read_text()))
     rec["sfm_reused"] = reused
     rec["error_pct"] = error_pct(rec["volume_ml"], rec["gt_volume_ml"])
-    try:
-        rec["chamfer"] = chamfer_mm(work / "mesh.ply", bs.gt / "mesh.ply")
-    except (OSError, ValueError) as e:
-        rec["chamfer"] = {"error": str(e)}
+    rec["chamfer"] = chamfer_or_error(work / "mesh.ply", bs.gt / "mesh.ply")
     return rec
 
 

@@ -11,7 +11,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from .metrics import chamfer_mm, error_pct, per_item_errors
+from .metrics import chamfer_or_error, error_pct, per_item_errors
 from .proc import run_measured
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,10 +134,7 @@ def run_vole(bs: BenchScene, out: Path, *args: str, timeout: float = 3600) -> di
     })
     rec["hull_error_pct"] = error_pct(rec["hull_ml"], rec["gt_volume_ml"])
     rec["graphcut_error_pct"] = error_pct(rec["graphcut_ml"], rec["gt_volume_ml"])
-    try:
-        rec["chamfer"] = chamfer_mm(out / "mesh.ply", bs.gt / "mesh.ply")
-    except (OSError, ValueError) as e:
-        rec["chamfer"] = {"error": str(e)}
+    rec["chamfer"] = chamfer_or_error(out / "mesh.ply", bs.gt / "mesh.ply")
     return rec
 
 

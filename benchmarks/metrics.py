@@ -87,3 +87,12 @@ def chamfer_mm(mesh_path: Path, gt_path: Path, n: int = 20000, seed: int = 0) ->
             "icp_mean_mm": (iab + iba) / 2, "icp_rec_to_gt_mm": iab, "icp_gt_to_rec_mm": iba,
             "icp_shift_mm": float(np.linalg.norm(m[:3, 3] + m[:3, :3] @ a.mean(0) - a.mean(0)))
             * 1000, "samples": n}
+
+
+def chamfer_or_error(mesh: Path, truth: Path, **kw) -> dict:
+    """chamfer_mm, or {"error": ...} when a run left no readable mesh (a table row, not a
+    crash of the whole benchmark)."""
+    try:
+        return chamfer_mm(mesh, truth, **kw)
+    except (OSError, ValueError) as e:
+        return {"error": str(e)}

@@ -38,6 +38,23 @@ def run_vole(*args, env: dict | None = None, timeout: float = 600,
                           env=env or vole_env(), timeout=timeout, cwd=cwd or ROOT)
 
 
+def pytest_sessionstart(session):
+    """colmap is part of what is tested: without it CI fails at once instead of skipping."""
+    if os.environ.get("CI") and not shutil.which(os.environ.get("VOLE_COLMAP_BIN", "colmap")):
+        pytest.exit("colmap is not on PATH: CI needs the real binary (bash tools/setup.sh "
+                    "installs it with apt)", returncode=1)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """In CI a skipped test is a failure: a skip there means a missing tool or package."""
+    outcome = yield
+    rep = outcome.get_result()
+    if os.environ.get("CI") and rep.skipped and not hasattr(rep, "wasxfail"):
+        rep.outcome = "failed"
+        rep.longrepr = f"skipped in CI, which counts as a failure: {rep.longrepr}"
+
+
 @dataclass(frozen=True)
 class GoodRun:
     scene: Path

@@ -156,7 +156,8 @@ def test_save_and_load_ply(cloud: DenseCloud, tmp_path) -> None:
     assert np.array_equal(back.vis_offsets, cloud.vis_offsets)
     assert np.array_equal(back.vis_indices, cloud.vis_indices)
     assert np.array_equal(back.labels, cloud.labels)
-    trimesh = pytest.importorskip("trimesh")
+    import trimesh
+
     pc = trimesh.load(path)
     assert len(pc.vertices) == len(cloud)
 

@@ -8,13 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from tests.conftest import run_vole, vole_env
 from vole_mvs.colmap.binary import _env, colmap_info, parse_build, parse_cgal
 
 VENV_BIN = str(Path(sys.executable).parent)
-HAVE_COLMAP = shutil.which("colmap") is not None
 
 
 def _install_line(stderr: str) -> str:
@@ -40,7 +37,6 @@ def test_doctor_with_colmap_off_path():
     assert "colmap was not found on PATH" in _install_line(r.stderr)
 
 
-@pytest.mark.skipif(not HAVE_COLMAP, reason="needs colmap on PATH")
 def test_doctor_all_good_reports_versions():
     r = run_vole("doctor", env=vole_env(VOLE_OPENMVS_BIN=""))
     assert r.returncode == 0, r.stdout + r.stderr
@@ -83,7 +79,6 @@ def test_parse_cgal():
     assert parse_cgal(134, "") is False  # a crash is no evidence of CGAL
 
 
-@pytest.mark.skipif(not HAVE_COLMAP, reason="needs colmap on PATH")
 def test_probe_agrees_with_what_this_colmap_prints():
     exe = shutil.which("colmap")
     helptext = subprocess.run([exe, "help"], capture_output=True, text=True, env=_env())

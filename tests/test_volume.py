@@ -146,3 +146,25 @@ def test_input_mesh_left_untouched():
     faces = m.faces.copy()
     mesh_volume(m)
     assert np.array_equal(m.faces, faces)
+
+
+def test_sheets_touching_along_an_edge_are_closed():
+    """Two tetrahedra sharing one edge: four faces on that edge, yet every directed edge
+    meets its reverse, so the union's volume is exact (what a tetrahedral graph cut gives)."""
+    s = 0.01
+    V = s * np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [-1, 0, 0], [0, -1, 0.0]])
+    tet1 = trimesh.Trimesh(V[[0, 1, 2, 3]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+                           process=False)
+    tet2 = trimesh.Trimesh(V[[0, 4, 5, 3]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+                           process=False)
+    for t in (tet1, tet2):
+        if t.volume < 0:
+            t.invert()
+    # one shared vertex list, so the edge 0-3 really is shared by four faces
+    F = np.vstack([np.array([0, 1, 2, 3])[tet1.faces], np.array([0, 4, 5, 3])[tet2.faces]])
+    mesh = trimesh.Trimesh(V, F, process=False)
+    assert not mesh.is_watertight
+    res = mesh_volume(mesh)
+    assert res.watertight
+    assert res.volume_ml == pytest.approx(2 * s**3 / 6 * 1e6, rel=1e-9)
+    assert "sheets touch" in res.repaired[0]

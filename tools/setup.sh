@@ -9,12 +9,17 @@ PYTHON="${PYTHON:-python3}"
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 
+# colmap is required, not optional: the pipeline and the tests run the real binary.
 if ! command -v colmap >/dev/null 2>&1 || [ "${VOLE_FORCE_APT:-0}" = "1" ]; then
   export DEBIAN_FRONTEND=noninteractive
   $SUDO apt-get update -qq
   $SUDO apt-get install -y -qq --no-install-recommends colmap python3-venv python3-pip >/dev/null
 fi
-colmap help >/dev/null 2>&1 || QT_QPA_PLATFORM=offscreen colmap help | head -2
+if ! QT_QPA_PLATFORM=offscreen colmap help >/dev/null 2>&1; then
+  echo "setup: colmap is not usable after installing it (apt-get install colmap)" >&2
+  exit 1
+fi
+echo "colmap: $(QT_QPA_PLATFORM=offscreen colmap help 2>&1 | grep -m1 COLMAP)"
 
 if [ "${VOLE_NO_VENV:-0}" = "1" ]; then
   PIP="$PYTHON -m pip"

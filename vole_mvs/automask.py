@@ -50,6 +50,7 @@ from scipy.spatial import cKDTree
 
 from .colmap.model import SparseModel
 from .errors import ReconstructionError
+from .geometry import axes_convergence, view_angles
 from .mvs.hull import HullSettings, carve_visual_hull
 from .mvs.support import Plane, fit_support_plane
 from .mvs.views import View
@@ -157,18 +158,13 @@ def _map(fn, items, threads: int) -> list:
 
 def convergence_point(views: list[View]) -> np.ndarray:
     """Least-squares point closest to all optical axes: what an orbit capture looks at."""
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for v in views:
-        d = v.viewing_direction()
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ v.center
-    if np.linalg.cond(A) > 1e8:
+    centers = np.stack([v.center for v in views])
+    target = axes_convergence(centers, np.stack([v.viewing_direction() for v in views]),
+                              max_cond=1e8)
+    if target is None:
         # all axes parallel: no convergence; fall back to below the cameras' middle
-        c = np.mean([v.center for v in views], axis=0)
-        return c - 0.3 * UP
-    return np.linalg.solve(A, b)
+        return centers.mean(axis=0) - 0.3 * UP
+    return target
 
 
 def _horizontal(d: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -581,9 +577,7 @@ def _grey(v: View) -> np.ndarray:
 def close_views(views: list[View], centre: np.ndarray, lo_deg: float = 2.0,
                 hi_deg: float = 12.0, count: int = 4) -> list[list[int]]:
     """For each view, the few others seeing `centre` from the most similar directions."""
-    d = np.stack([v.center - centre for v in views])
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ang = np.degrees(np.arccos(np.clip(d @ d.T, -1, 1)))
+    ang = view_angles(np.stack([v.center for v in views]), centre)
     out = []
     for i in range(len(views)):
         cand = [j for j in np.argsort(ang[i]) if j != i and lo_deg <= ang[i, j] <= hi_deg]
@@ -642,9 +636,10 @@ def interior_table(view: View, others: list[View], plane: Plane, sil: np.ndarray
 def neighbours(views: list[View], centre: np.ndarray, lo_deg: float = 6.0,
                hi_deg: float = 35.0, best_deg: float = 15.0) -> list[list[int]]:
     """For each view, two others seeing `centre` from nearby directions on either side."""
-    d = np.stack([v.center - centre for v in views])
+    centers = np.stack([v.center for v in views])
+    ang = view_angles(centers, centre)
+    d = centers - centre
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ang = np.degrees(np.arccos(np.clip(d @ d.T, -1, 1)))
     out = []
     for i in range(len(views)):
         cand = [j for j in range(len(views)) if j != i and lo_deg <= ang[i, j] <= hi_deg]

@@ -21,7 +21,7 @@ from .mvs.meshing import MeshStats, graphcut_mesh
 from .mvs.refine import refine_mesh
 from .mvs.support import Plane, fit_support_plane
 from .mvs.views import View
-from .volume import VolumeResult, mesh_volume
+from .volume import mesh_volume
 from .warnings import mask_agreement
 from .workspace import Workspace, settings_tag, write_json
 
@@ -208,7 +208,7 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
             except ReconstructionError as e:
                 # A refinement step (hole closing, simplification) can leave a non-manifold
                 # edge in an otherwise closed surface; the mesher's own output is closed.
-                gc = _closed_volume(raw)
+                gc = mesh_volume(raw)
                 refine_log = []  # discarded with the refined mesh
                 warnings.append(f"item {k}: the refined mesh was not closed ({e.message}); "
                                 "used the unrefined graph-cut mesh")
@@ -233,32 +233,6 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
             "watertight": bool(res.watertight), "repaired": res.repaired,
             "points": len(pts), "faces": int(len(res.mesh.faces)), "mesh": res.mesh,
             "alternatives": alternatives, "refine_log": refine_log}
-
-
-def _closed_volume(mesh: trimesh.Trimesh):
-    """Volume of the mesher's output; a left-over edge shared by four faces (two sheets
-    touching along it) is split apart first, which leaves the enclosed volume unchanged."""
-    try:
-        return mesh_volume(mesh)
-    except ReconstructionError:
-        F = np.asarray(mesh.faces, np.int64)
-        directed = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-        n = len(mesh.vertices)
-        fwd = np.sort(directed[:, 0] * n + directed[:, 1])
-        rev = np.sort(directed[:, 1] * n + directed[:, 0])
-        if not np.array_equal(fwd, rev):
-            raise
-        # Every directed edge meets its reverse: the surface is closed and consistently
-        # wound (the divergence theorem holds) even where two sheets share an edge.
-        e = np.sort(directed, axis=1)
-        _, counts = np.unique(e, axis=0, return_counts=True)
-        shared = int((counts > 2).sum())
-        return VolumeResult(volume_ml=float(mesh.volume) * 1e6, watertight=True,
-                            winding_consistent=True,
-                            repaired=[f"none: {shared} edge(s) shared by 4 faces where two "
-                                      "sheets touch (closed, volume exact)"],
-                            components=int(mesh.body_count), euler=int(mesh.euler_number),
-                            mesh=mesh)
 
 
 def choose(method: str, gc, hull, alternatives: dict, warnings: list[str], k: int):

@@ -25,7 +25,8 @@ class VolumeResult:
     volume_ml: float
     """Enclosed volume in millilitres (mesh in metres: m^3 x 1e6)."""
     watertight: bool
-    """Every edge shared by exactly two faces (after any repair)."""
+    """Closed (after any repair): every edge shared by exactly two faces, or — where two
+    sheets touch along an edge — every directed edge met by its reverse."""
     winding_consistent: bool
     """Neighbouring faces agree on orientation (after any repair)."""
     repaired: list[str] = field(default_factory=list)
@@ -52,6 +53,20 @@ def _nonmanifold_edges(mesh: trimesh.Trimesh) -> int:
         return 0
     _, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
     return int((counts > 2).sum())
+
+
+def _touching_sheets(mesh: trimesh.Trimesh) -> int:
+    """Edges shared by four (or more) faces in a surface that is nevertheless closed: every
+    directed edge meets its reverse, so the divergence theorem holds exactly. This is what
+    a tetrahedral union gives where two sheets touch along an edge. 0 otherwise."""
+    if len(mesh.faces) == 0:
+        return 0
+    F = np.asarray(mesh.faces, np.int64)
+    directed = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    n = len(mesh.vertices)
+    fwd = np.sort(directed[:, 0] * n + directed[:, 1])
+    rev = np.sort(directed[:, 1] * n + directed[:, 0])
+    return _nonmanifold_edges(mesh) if np.array_equal(fwd, rev) else 0
 
 
 def _outward_bodies(m: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
@@ -110,8 +125,12 @@ def mesh_volume(mesh: trimesh.Trimesh, *, repair: bool = True,
                         process=False)
     repaired: list[str] = []
     area_in = None
+    sheets = 0 if m.is_watertight else _touching_sheets(m)
+    if sheets:
+        repaired.append(f"none needed: {sheets} edge(s) shared by four faces where two sheets "
+                        "touch; the surface is closed and its volume exact")
 
-    if not (m.is_watertight and m.is_winding_consistent) and repair:
+    if not (m.is_watertight and m.is_winding_consistent) and not sheets and repair:
         nv, nf = len(m.vertices), len(m.faces)
         m.merge_vertices()
         keep = m.unique_faces() & m.nondegenerate_faces()
@@ -140,7 +159,7 @@ def mesh_volume(mesh: trimesh.Trimesh, *, repair: bool = True,
                     trimesh.repair.fix_winding(m)
                     repaired.append("made face winding consistent after closing")
 
-    if not m.is_watertight:
+    if not m.is_watertight and not sheets:
         nb, nm = _boundary_edges(m), _nonmanifold_edges(m)
         shared = f", {nm} edges shared by more than two faces" if nm else ""
         raise ReconstructionError(
@@ -149,7 +168,7 @@ def mesh_volume(mesh: trimesh.Trimesh, *, repair: bool = True,
             fix="close the mesh on the support plane in the meshing stage, or refine it "
             "(vole_mvs.mvs.refine close_holes)" + ("" if repair else ", or pass repair=True"),
         )
-    if not m.is_winding_consistent:
+    if not m.is_winding_consistent and not sheets:
         raise ReconstructionError(
             "mesh faces are not consistently oriented: its volume would be meaningless",
             fix="pass repair=True or re-orient faces coherently (refine reorient)",
@@ -173,15 +192,15 @@ def mesh_volume(mesh: trimesh.Trimesh, *, repair: bool = True,
         m.invert()
         volume = -volume
         repaired.append("inverted faces (they pointed inward: volume was negative)")
-    elif repair and m.body_count > 1:
+    elif repair and not sheets and m.body_count > 1:
         m, flipped = _outward_bodies(m)
         if flipped:
             volume = float(m.volume)
             repaired.append(f"inverted {flipped} inward-facing piece(s)")
     return VolumeResult(
         volume_ml=volume * 1e6,
-        watertight=bool(m.is_watertight),
-        winding_consistent=bool(m.is_winding_consistent),
+        watertight=bool(m.is_watertight or sheets),
+        winding_consistent=bool(m.is_winding_consistent or sheets),
         repaired=repaired,
         components=int(m.body_count),
         euler=int(m.euler_number),

@@ -10,6 +10,7 @@ import numpy as np
 from PIL import Image
 
 from ..errors import ReconstructionError
+from ..geometry import axes_convergence, view_angles
 from ..scene.model import Scene
 from .binary import run_colmap
 from .conf import SfmConf
@@ -84,16 +85,9 @@ def _view_geometry(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """Camera centres and the point the capture looks at (where optical axes converge)."""
     centers = scene.centers()
     if scene.has_poses:
-        dirs = np.stack([f.c2w[:3, 2] for f in scene.frames])
-        # least-squares point closest to all optical axes
-        A = np.zeros((3, 3))
-        b = np.zeros(3)
-        for c, d in zip(centers, dirs, strict=True):
-            P = np.eye(3) - np.outer(d, d)
-            A += P
-            b += P @ c
-        if np.linalg.cond(A) < 1e6:
-            return centers, np.linalg.solve(A, b)
+        target = axes_convergence(centers, np.stack([f.c2w[:3, 2] for f in scene.frames]))
+        if target is not None:
+            return centers, target
     # Centres only: an orbit looks at roughly its middle, below the phone.
     target = centers.mean(0)
     target[1] = centers[:, 1].min() - 0.5 * np.ptp(centers[:, 1]) - 0.05
@@ -107,10 +101,8 @@ def select_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
     they see; that closes the loop without matching every pair (4–6× faster than exhaustive).
     """
     centers, target = _view_geometry(scene)
-    rays = centers - target
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    n = len(rays)
-    ang = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1)))
+    ang = view_angles(centers, target)
+    n = len(centers)
     pairs: set[tuple[int, int]] = set()
     for i in range(n):
         order = np.argsort(ang[i])

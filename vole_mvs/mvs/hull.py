@@ -32,6 +32,7 @@ from scipy.optimize import linprog
 from skimage.measure import marching_cubes
 
 from vole_mvs.errors import ReconstructionError
+from vole_mvs.mvs.refine import signed_volume_m3
 from vole_mvs.mvs.views import View
 
 _EMPTY, _SPLIT, _FULL = np.int8(-1), np.int8(0), np.int8(1)
@@ -327,12 +328,6 @@ def _default_bounds(views: list[_PreparedView], plane, s: HullSettings):
     return lo - pad, hi + pad
 
 
-def _signed_volume(V: np.ndarray, F: np.ndarray) -> float:
-    """Divergence-theorem volume (trimesh's mass properties also build the inertia: slower)."""
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    return float(np.einsum("ij,ij->", a, np.cross(b, c))) / 6.0
-
-
 def _plane_height(pts: _Points, plane, origin: np.ndarray) -> np.ndarray:
     n = np.asarray(plane.normal, np.float64)
     d = float(plane.offset) + float(n @ origin)
@@ -525,7 +520,7 @@ def carve_visual_hull(
     verts, faces, _, _ = marching_cubes(padded, level=0.0, spacing=(vox, vox, vox))
     verts = verts + (lo - 0.5 * vox)
     faces = faces.astype(np.int64)
-    volume = _signed_volume(verts, faces)
+    volume = signed_volume_m3(verts, faces)
     if volume < 0:
         faces = faces[:, ::-1].copy()
         volume = -volume
