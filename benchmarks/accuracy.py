@@ -85,17 +85,19 @@ def per_scene(data: dict) -> list[dict]:
 
 def _scene_table(rows: list[dict]) -> str:
     heads = ["scene", "GT mL", "runs", "estimate mL", "error %", "per item %",
-             CHAMFER_HEAD, "method", "seconds", "peak MB", "registered"]
+             "graph cut alone %", "hull alone %", CHAMFER_HEAD, "method", "seconds", "peak MB",
+             "registered"]
     body = []
     for s in rows:
         if "volume" not in s:
             body.append([s["scene"], s["gt_volume_ml"], s["runs"],
-                         f"failed: {s['failed'][0]}"] + [""] * 7)
+                         f"failed: {s['failed'][0]}"] + [""] * 9)
             continue
         items = " / ".join(f"{e:+.2f}" for e in s["item_errors"] if e is not None)
         runs = f"{s['runs'] - len(s['failed'])}/{s['runs']}" if s["failed"] else s["runs"]
         body.append([s["scene"], s["gt_volume_ml"], runs, pm(*s["volume"]), pm(*s["error"]),
-                     items if len(s["item_errors"]) > 1 else "", s["chamfer"],
+                     items if len(s["item_errors"]) > 1 else "", pm(*s["graphcut_error"]),
+                     pm(*s["hull_error"]), s["chamfer"],
                      ", ".join(s["methods"]), pm(*s["seconds"], nd=1), fmt(s["peak_mb"], 0),
                      s["registered"]])
     return table(heads, body)
@@ -211,7 +213,7 @@ def _plots(data: dict, rows: list[dict], sink: Sink) -> str:
         return ""
     names = [s["scene"] for s in ok]
     base = {b["scene"]: b.get("error_pct") for b in data["baseline"]}
-    series = {"ours (auto)": [s["error"][0] for s in ok],
+    series = {"ours (auto: fused)": [s["error"][0] for s in ok],
               "hull": [s["hull_error"][0] for s in ok],
               "graph cut": [s["graphcut_error"][0] for s in ok]}
     if base:
@@ -222,5 +224,6 @@ def _plots(data: dict, rows: list[dict], sink: Sink) -> str:
     p2 = plots.stage_bars(sink.plot_path("accuracy_stage_seconds"), [r["scene"] for r in first],
                           [plots.split_sfm(r) for r in first], "Seconds per stage (first repeat)")
     return (f"{sink.link(p1, 'error per scene')}\n{sink.link(p2, 'seconds per stage')}\n\n"
-            "_hull and graph cut in the plot are the alternatives the `auto` run computed "
-            "(same SfM and masks); the table above has the separate runs._")
+            "_hull and graph cut in the plot (and the \"alone\" columns) are the alternatives "
+            "the `auto` run computed from the same SfM, masks and dense points before fusing "
+            "them; the methods table has separate runs._")

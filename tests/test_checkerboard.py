@@ -146,13 +146,13 @@ def test_mtf_capture_scaled_by_its_checkerboard(tmp_path_factory):
     base = tmp_path_factory.mktemp("mtf")
     scene = render_capture(CaptureSpec(shapes=("apple",), frames=30, width=480, height=360,
                                        seed=11, layout="mtf"), base)
-    # The visual hull, not graph cut: on this small capture the graph-cut mesh is 3.5 % low
-    # even with AR poses (and -5.5 % here); this test is about the scale, which the hull
-    # shows without that bias (+0.9 % measured; AR-scaled twin +2.7 %).
-    conf = build_conf("default", method="hull", scale_from="checkerboard", square_mm=12.0)
+    # The default method (fused): -0.34 % measured; the graph cut alone is -6.1 % on this
+    # small capture (the underside band it cannot see), the hull alone +1.2 %.
+    conf = build_conf("default", scale_from="checkerboard", square_mm=12.0)
     report = run(Path(scene), base / "out", conf, quiet=True)
     assert report["scale_source"] == "checkerboard"
     assert report["scale"]["checkerboard_pattern"] == [COLS, ROWS]
     assert report["scale"]["checkerboard_frames"] >= 10
     assert report["scale_rms_mm"] < 0.1
+    assert report["method"] == "fused"
     assert abs(report["error_pct"]) <= 3.0, report["error_pct"]

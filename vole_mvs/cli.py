@@ -47,7 +47,7 @@ def reconstruct(
     preset: str = typer.Option("default", help="fast | default | accurate"),
     fmt: str = typer.Option(None, "--format", help="force a layout: native, transforms, "
                             "polycam, record3d, stray, mtf"),
-    method: str = typer.Option(None, help="volume method: graphcut | hull | auto"),
+    method: str = typer.Option(None, help="volume method: auto | fused | graphcut | hull"),
     mask_invert: bool = typer.Option(False, "--mask-invert", help="masks store food as 0"),
     frame_skip: int = typer.Option(1, "--frame-skip", min=1, help="keep every K-th frame"),
     hamming: int = typer.Option(0, "--hamming", min=0,

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 from .colmap.conf import SFM_PRESETS, AlignConf, SfmConf
 from .errors import InputError
 from .mvs.densify import DenseSettings
+from .mvs.fusion import FusionSettings
 from .mvs.hull import HullSettings
 from .mvs.meshing import MeshSettings
 from .mvs.refine import REFINE_PRESETS, RefineSettings
@@ -47,11 +48,16 @@ class ReconstructConf:
     """Food points handed to the graph-cut mesher (thinned evenly, most confident kept)."""
     refine: RefineSettings = field(default_factory=lambda: REFINE_PRESETS["default"])
     hull: HullSettings = field(default_factory=HullSettings)
+    fusion: FusionSettings = field(default_factory=FusionSettings)
     method: str = "auto"
-    """Volume method: graphcut (dense points, Delaunay + graph cut) | hull | auto."""
+    """Volume method: graphcut (dense points, Delaunay + graph cut) | hull (visual hull) |
+    fused (the graph cut, with the hull where the food faces the table) | auto (fused,
+    the hull alone when the cut's volume disagrees with the hull's beyond reason)."""
     mvs: str = "builtin"
     """builtin | openmvs (run OpenMVS binaries found on PATH / VOLE_OPENMVS_BIN)."""
 
+
+METHODS = ("auto", "fused", "graphcut", "hull")
 
 PRESETS = {
     "fast": ReconstructConf(preset="fast", sfm=SFM_PRESETS["fast"], view_size=512,
@@ -70,8 +76,8 @@ def build_conf(preset: str = "default", *, method: str | None = None, frame_skip
         raise InputError(f"unknown preset {preset!r}", fix=f"use one of {', '.join(PRESETS)}")
     conf = PRESETS[preset]
     if method is not None:
-        if method not in ("graphcut", "hull", "auto"):
-            raise InputError(f"unknown method {method!r}", fix="use graphcut, hull or auto")
+        if method not in METHODS:
+            raise InputError(f"unknown method {method!r}", fix=f"use {', '.join(METHODS)}")
         conf = replace(conf, method=method)
     if scale_from not in ("ar", "checkerboard", "factor"):
         raise InputError(f"unknown --scale-from {scale_from!r}",

@@ -15,6 +15,7 @@ from .colmap.model import SparseModel
 from .config import ReconstructConf
 from .errors import ReconstructionError
 from .mvs.densify import DenseCloud, densify
+from .mvs.fusion import fuse
 from .mvs.hull import carve_visual_hull
 from .mvs.masking import mask_labels
 from .mvs.meshing import MeshStats, graphcut_mesh
@@ -131,7 +132,7 @@ def main(model: SparseModel, views: list[View], n_items: int, scale_dir: Path, w
             food = thin_cloud(cloud.subset(dl == k), area, conf.mesh_max_points)
             ring = thin_cloud(support, 4 * area, conf.mesh_max_points // 3)
             results.append(_item(k, food, ring, views, plane, hulls[k], conf, warnings,
-                                 external))
+                                 external, evidence=cloud))
             meshes.append(results[-1]["mesh"])
 
     tmp = ws.begin(out)
@@ -190,11 +191,12 @@ def _openmvs_mesh(model, views, ws: Workspace, n_items: int, conf: ReconstructCo
 
 
 def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
-          conf: ReconstructConf, warnings: list[str], external=None) -> dict:
+          conf: ReconstructConf, warnings: list[str], external=None,
+          evidence: DenseCloud | None = None) -> dict:
     alternatives = {"hull_ml": round(hull.volume_ml, 3)}
-    gc = None
+    gc = fused = None
     refine_log: list = []
-    if len(pts) >= 200 and conf.method in ("graphcut", "auto"):
+    if len(pts) >= 200 and conf.method in ("graphcut", "fused", "auto"):
         t0 = time.perf_counter()
         stats = MeshStats()
         try:
@@ -202,16 +204,7 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
                 pts.points, (pts.vis_offsets, pts.vis_indices), views, plane=plane,
                 settings=conf.mesh, stats=stats,
                 support=(ring.points, (ring.vis_offsets, ring.vis_indices)))
-            refined, refine_log = refine_mesh(raw, conf.refine)
-            try:
-                gc = mesh_volume(refined)
-            except ReconstructionError as e:
-                # A refinement step (hole closing, simplification) can leave a non-manifold
-                # edge in an otherwise closed surface; the mesher's own output is closed.
-                gc = mesh_volume(raw)
-                refine_log = []  # discarded with the refined mesh
-                warnings.append(f"item {k}: the refined mesh was not closed ({e.message}); "
-                                "used the unrefined graph-cut mesh")
+            gc, refine_log = _refined(raw, conf, warnings, f"item {k}: the refined graph-cut mesh")
             alternatives["graphcut_ml"] = round(gc.volume_ml, 3)
             alternatives["graphcut_raw_ml"] = round(abs(raw.volume) * 1e6, 3)
             alternatives["graphcut_seconds"] = round(time.perf_counter() - t0, 2)
@@ -221,10 +214,15 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
             if conf.method == "graphcut":
                 raise
             warnings.append(f"item {k}: graph-cut mesh failed ({e.message}); using the hull")
-    elif conf.method == "graphcut":
+    elif conf.method in ("graphcut", "fused"):
         raise ReconstructionError(f"item {k}: only {len(pts)} dense points on the food",
                                   fix="use --method hull, or capture with more texture/light")
-    method, res = choose(conf.method, gc, hull, alternatives, warnings, k)
+    if gc is not None and conf.method in ("fused", "auto"):
+        fused, fused_log = _fused(k, gc, hull, views, plane, pts, evidence, conf, warnings,
+                                  alternatives)
+        if fused is not None:
+            refine_log = fused_log
+    method, res = choose(conf.method, gc, fused, hull, alternatives, warnings, k)
     if external is not None and method == "graphcut":
         method = "openmvs"
     if method == "hull":
@@ -235,19 +233,55 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
             "alternatives": alternatives, "refine_log": refine_log}
 
 
-def choose(method: str, gc, hull, alternatives: dict, warnings: list[str], k: int):
+def _refined(raw: trimesh.Trimesh, conf: ReconstructConf, warnings: list[str], what: str):
+    """The refined mesh's volume, or the unrefined one's when refinement opened it."""
+    refined, log = refine_mesh(raw, conf.refine)
+    try:
+        return mesh_volume(refined), log
+    except ReconstructionError as e:
+        # A refinement step (hole closing, simplification) can leave a non-manifold edge in
+        # an otherwise closed surface; the input was closed.
+        warnings.append(f"{what} was not closed ({e.message}); used it unrefined")
+        return mesh_volume(raw), []
+
+
+def _fused(k: int, gc, hull, views, plane: Plane, pts: DenseCloud, evidence: DenseCloud | None,
+           conf: ReconstructConf, warnings: list[str], alternatives: dict):
+    ev = evidence if evidence is not None else pts
+    t0 = time.perf_counter()
+    try:
+        fr = fuse(gc.mesh, hull.mesh, views, plane, pts.points, ev.points, ev.normals,
+                  ev.vis_offsets, ev.vis_indices, conf.fusion)
+        if fr.mesh is gc.mesh:
+            res, log = gc, []
+        else:
+            res, log = _refined(fr.mesh, conf, warnings, f"item {k}: the refined fused mesh")
+    except ReconstructionError as e:
+        warnings.append(f"item {k}: fusing the graph cut with the hull failed ({e.message}); "
+                        "using the graph cut alone")
+        return None, []
+    alternatives["fused_ml"] = round(res.volume_ml, 3)
+    alternatives["fusion"] = {"added_ml": fr.added_ml, "removed_ml": fr.removed_ml,
+                              **fr.stats, "seconds": round(time.perf_counter() - t0, 2)}
+    return res, log
+
+
+def choose(method: str, gc, fused, hull, alternatives: dict, warnings: list[str], k: int):
     if method == "hull" or gc is None:
         return "hull", None
     if method == "graphcut":
         return "graphcut", gc
-    # auto: the hull bounds the food from outside; a graph-cut mesh much larger than it leaked
+    if method == "fused":
+        return ("fused", fused) if fused is not None else ("graphcut", gc)
+    # auto: the hull bounds the food from outside; a graph-cut mesh much larger than it
+    # leaked, one far smaller lost most of the food
     ratio = gc.volume_ml / max(hull.volume_ml, 1e-9)
     alternatives["graphcut_to_hull"] = round(ratio, 4)
     if ratio > 1.05 or ratio < 0.5:
         warnings.append(f"item {k}: graph-cut volume is {ratio:.2f}× the visual hull; "
                         "using the hull")
         return "hull", None
-    return "graphcut", gc
+    return ("fused", fused) if fused is not None else ("graphcut", gc)
 
 
 def _load_result(out: Path, ws: Workspace) -> dict:

@@ -1,0 +1,96 @@
+"""Graph cut + visual hull fusion on synthetic solids with known volumes."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from vole_mvs.mvs.fusion import FusionSettings, fuse
+from vole_mvs.mvs.support import Plane
+from vole_mvs.mvs.voxels import Grid, occupancy, surface
+
+R = 0.03
+CUT = 0.022
+"""The ball's centre height: it stands on a flat 8 mm below its equator."""
+
+
+def standing_ball() -> trimesh.Trimesh:
+    """A ball of radius R whose lowest R - CUT is cut off by the table (y = 0)."""
+    a0 = np.arcsin(-CUT / R)
+    a = np.linspace(a0, np.pi / 2, 60)
+    profile = np.vstack([[0.0, 0.0], np.stack([R * np.cos(a), CUT + R * np.sin(a)], 1)])
+    profile[-1, 0] = 0.0
+    mesh = trimesh.creation.revolve(profile, sections=96)  # about z, profile (radius, z)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def volume_above(mesh: trimesh.Trimesh, y: float) -> float:
+    grid = Grid.around(*mesh.bounds, 0.0004)
+    occ = occupancy(mesh, grid)
+    return float(occ[:, grid.axes()[1] > y].sum() * grid.h**3)
+
+
+def chord_cut(true: trimesh.Trimesh) -> trimesh.Trimesh:
+    """What the graph cut makes of it when no points lie below the equator: the convex hull
+    of the upper half and its footprint on the table, a chord where the lower bulge was."""
+    up = true.vertices[true.vertices[:, 1] >= CUT]
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    foot = np.stack([0.019 * np.cos(ang), np.zeros_like(ang), 0.019 * np.sin(ang)], axis=1)
+    return trimesh.convex.convex_hull(np.vstack([up, foot]))
+
+
+def plane() -> Plane:
+    return Plane(normal=np.array([0.0, 1.0, 0.0]), offset=0.0)
+
+
+def test_occupancy_and_surface_keep_the_volume():
+    true = standing_ball()
+    grid = Grid.around(*true.bounds, 0.0005)
+    occ = occupancy(true, grid)
+    assert occ.sum() * grid.h**3 == pytest.approx(true.volume, rel=0.003)
+    mesh = surface(occ, grid)
+    assert mesh.is_watertight
+    assert mesh.volume == pytest.approx(true.volume, rel=0.005)
+
+
+def test_underside_band_comes_from_the_hull():
+    true = standing_ball()
+    gc = chord_cut(true)
+    assert gc.volume < 0.93 * true.volume  # the chord loses the band under the equator
+    hull = true.copy()
+    hull.apply_scale(1.005)  # a visual hull is a little larger than the food
+    food = true.vertices[true.vertices[:, 1] >= CUT]
+    r = fuse(gc, hull, [], plane(), food, food, np.zeros_like(food),
+             np.zeros(len(food) + 1, np.int64), np.zeros(0, np.int32))
+    assert r.mesh.is_watertight
+    assert r.added_ml > 0.7 * (true.volume - gc.volume) * 1e6
+    assert r.mesh.volume == pytest.approx(true.volume, rel=0.02)
+    # nothing is added above the equator: the hull's top is left to the cut
+    assert volume_above(r.mesh, CUT + 0.002) == pytest.approx(
+        volume_above(gc, CUT + 0.002), rel=0.01)
+
+
+def test_unsupported_cut_outside_the_hull_is_removed():
+    true = standing_ball()
+    blob = trimesh.creation.box(extents=[0.01, 0.008, 0.01])
+    blob.apply_translation([R + 0.01, 0.004, 0])  # filled from priors beside the food
+    gc = trimesh.util.concatenate([true, blob])  # two closed pieces: still a closed surface
+    food = true.vertices
+    r = fuse(gc, true, [], plane(), food, food, np.zeros_like(food),
+             np.zeros(len(food) + 1, np.int64), np.zeros(0, np.int32))
+    assert r.removed_ml == pytest.approx(blob.volume * 1e6, rel=0.15)
+    assert r.mesh.volume == pytest.approx(true.volume, rel=0.01)
+
+
+def test_cut_outside_the_hull_near_points_stays():
+    """Masks a few pixels tight shrink the hull; the well-observed surface is kept."""
+    true = standing_ball()
+    hull = true.copy()
+    hull.apply_transform(np.diag([0.97, 1.0, 0.97, 1.0]))  # silhouettes ~1 mm too tight
+    food = true.vertices
+    r = fuse(true, hull, [], plane(), food, food, np.zeros_like(food),
+             np.zeros(len(food) + 1, np.int64), np.zeros(0, np.int32),
+             FusionSettings(support_radius_m=0.003))
+    assert r.mesh.volume == pytest.approx(true.volume, rel=0.01)

@@ -1,0 +1,80 @@
+"""Occupancy grids of closed meshes, and closed meshes of occupancy grids."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from scipy import ndimage
+from skimage.measure import marching_cubes
+
+
+@dataclass(frozen=True)
+class Grid:
+    """An axis-aligned voxel grid: voxel (i, j, k) has its centre at origin + h (i, j, k)."""
+
+    origin: np.ndarray
+    h: float
+    shape: tuple[int, int, int]
+
+    @classmethod
+    def around(cls, lo: np.ndarray, hi: np.ndarray, h: float, pad: int = 3) -> Grid:
+        # Centres half a voxel off the box: a flat face on the box's side (a food's bottom
+        # on the table) then falls between two layers instead of through one.
+        lo = np.asarray(lo, float) - (pad + 0.5) * h
+        n = np.ceil((np.asarray(hi, float) + pad * h - lo) / h).astype(int) + 1
+        return cls(lo, float(h), (int(n[0]), int(n[1]), int(n[2])))
+
+    def axes(self) -> list[np.ndarray]:
+        return [self.origin[a] + self.h * np.arange(self.shape[a]) for a in range(3)]
+
+    def centres(self, flat_index: np.ndarray) -> np.ndarray:
+        ijk = np.stack(np.unravel_index(flat_index, self.shape), axis=1)
+        return self.origin + self.h * ijk
+
+
+def occupancy(mesh: trimesh.Trimesh, grid: Grid) -> np.ndarray:
+    """Bool grid, True where the voxel centre is inside the closed ``mesh``.
+
+    One ray per (x, z) column is cast along +y and the crossings are counted (even–odd rule);
+    ray origins are nudged off the lattice by an irrational fraction of a voxel so no ray
+    runs exactly through an edge or vertex, where a hit can be reported twice or not at all.
+    """
+    xs, ys, zs = grid.axes()
+    X, Z = np.meshgrid(xs, zs, indexing="ij")
+    nudge = grid.h * np.array([0.1234567, 0.0, 0.0765432])
+    origins = np.stack([X.ravel(), np.full(X.size, ys[0] - 2 * grid.h), Z.ravel()], axis=1)
+    origins = origins + nudge
+    dirs = np.tile([0.0, 1.0, 0.0], (origins.shape[0], 1))
+    occ = np.zeros(grid.shape, dtype=bool)
+    if len(mesh.faces) == 0:
+        return occ
+    loc, ray, _ = mesh.ray.intersects_location(origins, dirs, multiple_hits=True)
+    if ray.size == 0:
+        return occ
+    order = np.lexsort((loc[:, 1], ray))
+    ray, y = ray[order], loc[order, 1]
+    # Crossings below each voxel centre of the same column, by one sorted search over keys
+    # that put every column's crossings (and voxel centres) in a block of its own.
+    span = (ys[-1] - ys[0]) + 8 * grid.h
+    base = ys[0] - 4 * grid.h
+    hit_key = ray * span + np.clip(y - base, 0, span * (1 - 1e-12))
+    col = np.arange(origins.shape[0])
+    cell_key = (col[:, None] * span + (ys - base)[None, :]).ravel()
+    below = np.searchsorted(hit_key, cell_key) - np.repeat(
+        np.searchsorted(hit_key, col * span), ys.size)
+    inside = (below % 2 == 1).reshape(xs.size, zs.size, ys.size)
+    return np.ascontiguousarray(inside.transpose(0, 2, 1))
+
+
+def surface(occ: np.ndarray, grid: Grid, smooth_voxels: float = 0.7) -> trimesh.Trimesh:
+    """Closed, outward-wound mesh of a bool grid (marching cubes of the lightly blurred grid,
+    so the surface passes between voxel centres instead of along a staircase)."""
+    field = ndimage.gaussian_filter(np.pad(occ, 2).astype(np.float32), smooth_voxels)
+    verts, faces, _, _ = marching_cubes(field, 0.5, spacing=(grid.h,) * 3)
+    verts += grid.origin - 2 * grid.h
+    mesh = trimesh.Trimesh(verts, faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
