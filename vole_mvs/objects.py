@@ -204,12 +204,18 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
                 pts.points, (pts.vis_offsets, pts.vis_indices), views, plane=plane,
                 settings=conf.mesh, stats=stats,
                 support=(ring.points, (ring.vis_offsets, ring.vis_indices)))
-            gc, refine_log = _refined(raw, conf, warnings, f"item {k}: the refined graph-cut mesh")
+            if conf.method == "graphcut":
+                gc, refine_log = _refined(raw, conf, warnings,
+                                          f"item {k}: the refined graph-cut mesh")
+            else:
+                # refined once, after fusing (or when the fusion fails, below)
+                gc = mesh_volume(raw)
             alternatives["graphcut_ml"] = round(gc.volume_ml, 3)
             alternatives["graphcut_raw_ml"] = round(abs(raw.volume) * 1e6, 3)
             alternatives["graphcut_seconds"] = round(time.perf_counter() - t0, 2)
             alternatives["graphcut_stats"] = {
-                k: v for k, v in asdict(stats).items() if k != "seconds"}
+                k: ({s: round(t, 2) for s, t in v.items()} if k == "seconds" else v)
+                for k, v in asdict(stats).items()}
         except ReconstructionError as e:
             if conf.method == "graphcut":
                 raise
@@ -218,13 +224,14 @@ def _item(k: int, pts: DenseCloud, ring: DenseCloud, views, plane: Plane, hull,
         raise ReconstructionError(f"item {k}: only {len(pts)} dense points on the food",
                                   fix="use --method hull, or capture with more texture/light")
     if gc is not None and conf.method in ("fused", "auto"):
-        fused, fused_log = _fused(k, gc, hull, views, plane, pts, evidence, conf, warnings,
-                                  alternatives)
-        if fused is not None:
-            refine_log = fused_log
+        fused, refine_log = _fused(k, gc, hull, views, plane, pts, evidence, conf, warnings,
+                                   alternatives)
+        if fused is None:
+            gc, refine_log = _refined(gc.mesh, conf, warnings,
+                                      f"item {k}: the refined graph-cut mesh")
     method, res = choose(conf.method, gc, fused, hull, alternatives, warnings, k)
-    if external is not None and method == "graphcut":
-        method = "openmvs"
+    if external is not None and method in ("graphcut", "fused"):
+        method = "openmvs" if method == "graphcut" else "openmvs+hull"
     if method == "hull":
         res = mesh_volume(hull.mesh)
     return {"label": k, "volume_ml": round(res.volume_ml, 3), "method": method,
@@ -252,10 +259,7 @@ def _fused(k: int, gc, hull, views, plane: Plane, pts: DenseCloud, evidence: Den
     try:
         fr = fuse(gc.mesh, hull.mesh, views, plane, pts.points, ev.points, ev.normals,
                   ev.vis_offsets, ev.vis_indices, conf.fusion)
-        if fr.mesh is gc.mesh:
-            res, log = gc, []
-        else:
-            res, log = _refined(fr.mesh, conf, warnings, f"item {k}: the refined fused mesh")
+        res, log = _refined(fr.mesh, conf, warnings, f"item {k}: the refined fused mesh")
     except ReconstructionError as e:
         warnings.append(f"item {k}: fusing the graph cut with the hull failed ({e.message}); "
                         "using the graph cut alone")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import shutil
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +12,7 @@ import numpy as np
 from . import objects, scale, sparse
 from .colmap.sfm import image_set
 from .config import ReconstructConf
-from .errors import InputError
+from .errors import InputError, ReconstructionError
 from .frames import select_frames
 from .masks import infer_labels, read_mask_raw
 from .mvs.undistort import build_views
@@ -75,12 +75,25 @@ def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_inver
 
     with st.stage("sfm", f"{len(scene.frames)} frames"):
         sfm_dir = sparse.main(scene, ws, conf.sfm, preset=conf.preset, progress=st.note)
-    sfm_info = ws.read_done(sfm_dir)
     names = image_set(scene).names
 
-    with st.stage("scale", conf.align.scale_from):
-        scale_dir = scale.main(sfm_dir, scene, names, ws, conf.align)
-        model, alignment = scale.load_metric_model(sfm_dir, scale_dir)
+    try:
+        with st.stage("scale", conf.align.scale_from):
+            scale_dir = scale.main(sfm_dir, scene, names, ws, conf.align)
+    except ReconstructionError as e:
+        if not (conf.sfm.fast_ba and conf.align.scale_from == "ar"):
+            raise
+        # The shortened bundle adjustments can, rarely, leave a bent model (seen once in
+        # ~40 runs); one that the AR positions contradict is mapped again in full.
+        warnings.append(f"the SfM model disagreed with the AR positions ({e.message}); "
+                        "mapped again with COLMAP's full bundle adjustment")
+        conf = replace(conf, sfm=replace(conf.sfm, fast_ba=False))
+        with st.stage("sfm", "again, full bundle adjustment"):
+            sfm_dir = sparse.main(scene, ws, conf.sfm, preset=conf.preset, progress=st.note)
+        with st.stage("scale", conf.align.scale_from):
+            scale_dir = scale.main(sfm_dir, scene, names, ws, conf.align)
+    sfm_info = ws.read_done(sfm_dir)
+    model, alignment = scale.load_metric_model(sfm_dir, scale_dir)
 
     with st.stage("views"):
         mask_reader, mask_source, n_items = _mask_reader(scene)

@@ -7,11 +7,18 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SfmConf:
-    max_image_size: int = 960
-    """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image)."""
-    max_num_features: int = 1536
-    """SIFT features per image (COLMAP adds a second orientation to some: ~1.6x keypoints).
-    Matching cost grows with its square; the dense stage, not SIFT, gives the geometry."""
+    max_image_size: int = 640
+    """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image). The
+    dense stage works at 640 px too (``view_size``); on the 80-frame 960×720 donut 640 px
+    took the sparse stage from 48 s to 26 s (with 6 partners) at the same camera error."""
+    max_num_features: int = 1024
+    """SIFT features per image. Matching cost grows with its square; the dense stage, not
+    SIFT, gives the geometry."""
+    max_num_orientations: int = 2
+    """Orientations per SIFT feature (COLMAP's 2 adds a second keypoint to many features:
+    1.3–1.6× ``max_num_features`` keypoints on textured tables). 1 made matching and
+    mapping ~15 % faster but left the refined focal length 0.5 % off instead of 0.3 % on a
+    28-frame capture."""
     first_octave: int = 0
     """SIFT first octave: -1 (COLMAP's default) doubles the image first, 5x slower here for
     fine-scale features that a food capture at phone resolution does not need."""
@@ -19,7 +26,7 @@ class SfmConf:
     """ar_pairs (pairs chosen from AR poses, matches_importer) | sequential | exhaustive."""
     pair_max_angle_deg: float = 35.0
     """ar_pairs: largest angle between two views seen from the food for them to be matched."""
-    pair_max_neighbors: int = 8
+    pair_max_neighbors: int = 6
     """ar_pairs: at most this many partners per image (closest by angle)."""
     sequential_overlap: int = 10
     """sequential matcher: how many following frames each frame is matched with."""
@@ -30,7 +37,21 @@ class SfmConf:
     refine_extra: bool = True
     """Let bundle adjustment refine distortion parameters where the model has them."""
     fast_ba: bool = True
-    """Fewer global bundle adjustments while mapping (ratios 1.4 instead of 1.1)."""
+    """Fewer, shorter bundle adjustments while mapping (the settings below; False: COLMAP's
+    defaults, ratios 1.1, 25 local iterations, 2 local and 5 global refinements). With
+    640 px SIFT this took the donut's sparse stage from 48 s to 20 s at the same camera
+    error; a model the AR positions contradict is mapped again with False."""
+    ba_global_ratio: float = 2.0
+    """fast_ba: a global bundle adjustment runs when the model has grown by this factor in
+    images or points since the last one (COLMAP: 1.1)."""
+    ba_global_iterations: int = 50
+    """fast_ba: most iterations of a global bundle adjustment (COLMAP's 50: global ones
+    are few at ratio 2, and fewer iterations did not save time)."""
+    ba_local_iterations: int = 10
+    """fast_ba: most iterations of a local bundle adjustment (COLMAP: 25)."""
+    ba_max_refinements: int = 1
+    """fast_ba: bundle adjustments re-run after filtering outlier observations (COLMAP: 2
+    local, 5 global)."""
     num_threads: int = -1
     """COLMAP threads (-1 = all cores)."""
 
@@ -50,7 +71,7 @@ class AlignConf:
 
 
 SFM_PRESETS = {
-    "fast": SfmConf(max_image_size=800, max_num_features=1024, pair_max_neighbors=6),
+    "fast": SfmConf(max_image_size=512, max_num_features=768, pair_max_neighbors=5),
     "default": SfmConf(),
     "accurate": SfmConf(max_image_size=1600, max_num_features=4096, first_octave=-1,
                         pair_max_neighbors=16, fast_ba=False),

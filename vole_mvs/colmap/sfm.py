@@ -78,6 +78,7 @@ def extract_features(db: Path, images: ImageSet, conf: SfmConf, log: Path) -> fl
         "SiftExtraction.max_image_size": conf.max_image_size,
         "SiftExtraction.max_num_features": conf.max_num_features,
         "SiftExtraction.first_octave": conf.first_octave,
+        "SiftExtraction.max_num_orientations": conf.max_num_orientations,
     }, log)
 
 
@@ -146,9 +147,12 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
         "Mapper.extract_colors": 1,
     }
     if conf.fast_ba:
-        opts.update({"Mapper.ba_global_images_ratio": 1.4, "Mapper.ba_global_points_ratio": 1.4,
-                     "Mapper.ba_global_max_num_iterations": 30,
-                     "Mapper.ba_local_max_num_iterations": 20})
+        opts.update({"Mapper.ba_global_images_ratio": conf.ba_global_ratio,
+                     "Mapper.ba_global_points_ratio": conf.ba_global_ratio,
+                     "Mapper.ba_global_max_num_iterations": conf.ba_global_iterations,
+                     "Mapper.ba_local_max_num_iterations": conf.ba_local_iterations,
+                     "Mapper.ba_local_max_refinements": conf.ba_max_refinements,
+                     "Mapper.ba_global_max_refinements": conf.ba_max_refinements})
     run_colmap("mapper", opts, log)
     return largest_model(out)
 

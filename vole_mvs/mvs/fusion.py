@@ -32,7 +32,7 @@ banana −1.61 → +1.3, concave −1.28 → +0.2, donut +0.57 → +0.5, loaf +0
 the 40-frame demo apple +7.16 → +3.28. With ``fill_seen``: MAPE 1.73 %, donut +2.0.
 
 The fused grid is meshed by marching cubes (−0.03 to −0.15 % volume on the true meshes of
-the dev scenes at 0.5 mm voxels) and then refined like the cut's mesh.
+the dev scenes at 0.5–0.75 mm voxels) and then refined like the cut's mesh.
 """
 
 from __future__ import annotations
@@ -54,9 +54,10 @@ from vole_mvs.mvs.voxels import Grid, occupancy, surface
 class FusionSettings:
     """How the graph-cut mesh and the visual hull are fused (see `vole_mvs.mvs.fusion`)."""
 
-    voxel_m: float = 0.0005
+    voxel_m: float = 0.0006
     """Voxel edge (metres) of the fusion grid; coarsened to keep ``max_cells`` on the longest
-    side."""
+    side. Marching cubes then gives a mesh under the refinement's face budget for a food of
+    up to ~300 mL, so it is not simplified again."""
     max_cells: int = 256
     """Most voxels along the longest side of the food's box."""
     carve_margin_m: float = 0.002
@@ -78,7 +79,9 @@ class FusionSettings:
     """Also add hull voxels that are not under the cut when no view sees free space through
     them; False adds underside voxels only."""
     underside_min_height_m: float = 0.003
-    """Underside voxels lower than this above the plane go through the free-space test too."""
+    """Underside voxels lower than this above the plane are left to the cut (with
+    ``fill_seen`` they take the free-space test like the others): no silhouette sees into the
+    wedge under the contact line, so the hull overshoots there (+0.5–1.7 mL per 4 mm slab)."""
     support_radius_m: float = 0.002
     """Cut voxels outside the hull with no food point this close are removed."""
     min_component_fraction: float = 0.05
@@ -90,8 +93,11 @@ class FusionResult:
     mesh: trimesh.Trimesh
     """The fused closed mesh (the graph-cut mesh itself when nothing changed)."""
     added_ml: float
+    """Volume of the hull voxels added to the cut."""
     removed_ml: float
+    """Volume of the unsupported cut voxels removed."""
     stats: dict = field(default_factory=dict)
+    """Voxel size, grid shape, voxel counts per rule, seconds."""
 
 
 def _plane_above(grid: Grid, plane: Plane) -> np.ndarray:

@@ -130,6 +130,13 @@ class MeshSettings:
     carves under an overhang and a weak prior lets the smoothness term round it off (1.0
     without support: ball +12 %). Volumes for the shapes in the module notes."""
 
+    max_rays_per_point: int | None = 4
+    """Walk the rays of at most this many views per point (the first ones of its visibility:
+    the reference view and its best partners), None for all. The ray walk is most of the
+    mesher's time and neighbouring points' rays cross the same cells: on the donut,
+    masks_degraded and concave dev scenes 4 of ~6.5 views per point changed the cut's
+    volume by −0.03, 0.00 and +0.22 % in 0.63–0.70× the walking time."""
+
     max_walk_steps: int = 4096
     """Ray walks still unfinished after this many cells are dropped (a guard against cycling
     on degenerate geometry; legitimate walks cross tens of cells)."""
@@ -662,6 +669,10 @@ def graphcut_mesh(
     observed = np.zeros(X.shape[0], dtype=bool)
     observed[pi] = True
     X, (pi, vi) = X[observed], _subset_rays(observed, pi, vi)
+    if st.max_rays_per_point is not None and pi.size:
+        first = np.searchsorted(pi, pi)  # pi is grouped by point
+        keep = np.arange(pi.size) - first < st.max_rays_per_point
+        pi, vi = pi[keep], vi[keep]
     n = X.shape[0]
     info.points_used = n
     info.rays = int(pi.size)
