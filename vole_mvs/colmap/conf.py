@@ -10,7 +10,7 @@ class SfmConf:
     max_image_size: int = 640
     """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image). The
     dense stage works at 640 px too (``view_size``); on the 80-frame 960×720 donut 640 px
-    took the sparse stage from 48 s to 26 s (with 6 partners) at the same camera error."""
+    took SIFT from 9.5 s to 5.0 s and matching from 21 s to 11 s at the same camera error."""
     max_num_features: int = 1024
     """SIFT features per image. Matching cost grows with its square; the dense stage, not
     SIFT, gives the geometry."""
@@ -26,8 +26,11 @@ class SfmConf:
     """ar_pairs (pairs chosen from AR poses, matches_importer) | sequential | exhaustive."""
     pair_max_angle_deg: float = 35.0
     """ar_pairs: largest angle between two views seen from the food for them to be matched."""
-    pair_max_neighbors: int = 6
-    """ar_pairs: at most this many partners per image (closest by angle)."""
+    pair_max_neighbors: int = 8
+    """ar_pairs: at most this many partners per image (closest by angle). On an 80-frame
+    orbit 6 partners span only ±13° and leave the mapper no pair at its 16° initialisation
+    angle: one dev run in 27 then started from a weak pair and registered 4 of 80 images;
+    8 span ±18°."""
     sequential_overlap: int = 10
     """sequential matcher: how many following frames each frame is matched with."""
     max_num_matches: int = 32768
@@ -39,8 +42,8 @@ class SfmConf:
     fast_ba: bool = True
     """Fewer, shorter bundle adjustments while mapping (the settings below; False: COLMAP's
     defaults, ratios 1.1, 25 local iterations, 2 local and 5 global refinements). With
-    640 px SIFT this took the donut's sparse stage from 48 s to 20 s at the same camera
-    error; a model the AR positions contradict is mapped again with False."""
+    640 px SIFT this took the donut's mapping from 17 s to 6 s at the same camera error;
+    a model the AR positions contradict is mapped again with False."""
     ba_global_ratio: float = 2.0
     """fast_ba: a global bundle adjustment runs when the model has grown by this factor in
     images or points since the last one (COLMAP: 1.1)."""
