@@ -94,3 +94,35 @@ def test_cut_outside_the_hull_near_points_stays():
              np.zeros(len(food) + 1, np.int64), np.zeros(0, np.int32),
              FusionSettings(support_radius_m=0.003))
     assert r.mesh.volume == pytest.approx(true.volume, rel=0.01)
+
+
+def _camera_above(height: float):
+    from vole_mvs.mvs.views import View
+
+    # looking straight down: camera x = world x, camera y = world z, camera z = -world y
+    R = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    c = np.array([0.0, height, 0.0])
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    return View("top.jpg", K, R, -R @ c, 640, 480)
+
+
+def test_fill_seen_adds_only_what_no_view_sees_through():
+    """With ``fill_seen`` a hull voxel in front of a point some view saw stays out."""
+    gc = trimesh.creation.box(extents=[0.04, 0.02, 0.04])
+    gc.apply_translation([0, 0.01, 0])
+    tent = trimesh.creation.box(extents=[0.04, 0.03, 0.04])  # the hull: 1 cm higher
+    tent.apply_translation([0, 0.015, 0])
+    g = np.linspace(-0.0195, 0.0195, 40)
+    top = np.stack(np.meshgrid(g, [0.02], g, indexing="ij"), -1).reshape(-1, 3)
+    normals = np.tile([0.0, 1.0, 0.0], (len(top), 1))
+    seen = (np.arange(len(top) + 1, dtype=np.int64), np.zeros(len(top), np.int32))
+    views = [_camera_above(0.3)]
+    on = FusionSettings(fill_seen=True, carve_margin_m=0.001)
+    r = fuse(gc, tent, views, plane(), top, top, normals, *seen, on)
+    layer = (tent.volume - gc.volume) * 1e6
+    # the 1 cm layer above the seen top is free but for the 1 mm margin and the rim
+    assert r.added_ml < 0.25 * layer
+    unseen = (np.zeros(len(top) + 1, np.int64), np.zeros(0, np.int32))
+    r = fuse(gc, tent, views, plane(), top, top, normals, *unseen, on)
+    assert r.added_ml == pytest.approx(layer, rel=0.1)
+    assert r.mesh.volume == pytest.approx(tent.volume, rel=0.03)

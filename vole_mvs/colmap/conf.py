@@ -7,11 +7,12 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SfmConf:
-    max_image_size: int = 640
-    """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image). The
-    dense stage works at 640 px too (``view_size``); on the 80-frame 960×720 donut 640 px
-    took SIFT from 9.5 s to 5.0 s and matching from 21 s to 11 s at the same camera error."""
-    max_num_features: int = 1024
+    max_image_size: int = 960
+    """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image). 640 px
+    with 1024 features halved the donut's sparse stage (48 s → 23 s) but left the
+    low-texture apple ~590 keypoints per image, and its mapper then started from a pair
+    with 27 common points and registered 2 of 80 images (two_items too)."""
+    max_num_features: int = 1536
     """SIFT features per image. Matching cost grows with its square; the dense stage, not
     SIFT, gives the geometry."""
     max_num_orientations: int = 2
@@ -41,20 +42,18 @@ class SfmConf:
     """Let bundle adjustment refine distortion parameters where the model has them."""
     fast_ba: bool = True
     """Fewer, shorter bundle adjustments while mapping (the settings below; False: COLMAP's
-    defaults, ratios 1.1, 25 local iterations, 2 local and 5 global refinements). With
-    640 px SIFT this took the donut's mapping from 17 s to 6 s at the same camera error;
-    a model the AR positions contradict is mapped again with False."""
-    ba_global_ratio: float = 2.0
+    defaults, ratios 1.1, 50 global and 25 local iterations). A model the AR positions
+    contradict is mapped again with False."""
+    ba_global_ratio: float = 1.4
     """fast_ba: a global bundle adjustment runs when the model has grown by this factor in
     images or points since the last one (COLMAP: 1.1)."""
-    ba_global_iterations: int = 50
-    """fast_ba: most iterations of a global bundle adjustment (COLMAP's 50: global ones
-    are few at ratio 2, and fewer iterations did not save time)."""
-    ba_local_iterations: int = 10
+    ba_global_iterations: int = 30
+    """fast_ba: most iterations of a global bundle adjustment (COLMAP: 50)."""
+    ba_local_iterations: int = 20
     """fast_ba: most iterations of a local bundle adjustment (COLMAP: 25)."""
-    ba_max_refinements: int = 1
-    """fast_ba: bundle adjustments re-run after filtering outlier observations (COLMAP: 2
-    local, 5 global)."""
+    ba_max_refinements: int | None = None
+    """fast_ba: bundle adjustments re-run after filtering outlier observations, None for
+    COLMAP's 2 local and 5 global (1 cut the donut's mapping from 8 s to 6 s at 640 px)."""
     num_threads: int = -1
     """COLMAP threads (-1 = all cores)."""
 
@@ -74,7 +73,7 @@ class AlignConf:
 
 
 SFM_PRESETS = {
-    "fast": SfmConf(max_image_size=512, max_num_features=768, pair_max_neighbors=5),
+    "fast": SfmConf(max_image_size=800, max_num_features=1024, pair_max_neighbors=6),
     "default": SfmConf(),
     "accurate": SfmConf(max_image_size=1600, max_num_features=4096, first_octave=-1,
                         pair_max_neighbors=16, fast_ba=False),

@@ -150,9 +150,10 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
         opts.update({"Mapper.ba_global_images_ratio": conf.ba_global_ratio,
                      "Mapper.ba_global_points_ratio": conf.ba_global_ratio,
                      "Mapper.ba_global_max_num_iterations": conf.ba_global_iterations,
-                     "Mapper.ba_local_max_num_iterations": conf.ba_local_iterations,
-                     "Mapper.ba_local_max_refinements": conf.ba_max_refinements,
-                     "Mapper.ba_global_max_refinements": conf.ba_max_refinements})
+                     "Mapper.ba_local_max_num_iterations": conf.ba_local_iterations})
+        if conf.ba_max_refinements is not None:
+            opts.update({"Mapper.ba_local_max_refinements": conf.ba_max_refinements,
+                         "Mapper.ba_global_max_refinements": conf.ba_max_refinements})
     run_colmap("mapper", opts, log)
     return largest_model(out)
 

@@ -45,6 +45,7 @@ import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.support import Plane
 from vole_mvs.mvs.views import View
 from vole_mvs.mvs.voxels import Grid, occupancy, surface
@@ -211,7 +212,7 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
     v3 = h**3 * 1e6
     stats = {"voxel_mm": round(h * 1e3, 3), "grid": list(grid.shape),
              "hull_only_voxels": int(cand.size), "underside_voxels": int(under.sum()),
-             "seen_free": int(free.sum()),
+             "not_added": int(free.sum()),
              "cut_only_voxels": int(extra.size)}
     added, removed = add.size * v3, remove.size * v3
     if add.size == 0 and remove.size == 0:
@@ -221,6 +222,9 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
     occ[add] = True
     occ[remove] = False
     occ = _drop_small(occ.reshape(grid.shape), st.min_component_fraction)
+    if not occ.any():
+        raise ReconstructionError("nothing of the graph-cut mesh is left inside the hull",
+                                  fix="check the masks against the images")
     mesh = surface(occ, grid)
     stats["seconds"] = round(time.perf_counter() - t0, 2)
     return FusionResult(mesh, round(added, 3), round(removed, 3), stats)
