@@ -25,11 +25,13 @@ On a voxel grid (``voxel_m``):
   confident, lie 2–3 mm inside the surface and "carve" its interior, and the tent a hull
   puts over a ring's hole survives wherever a rim hides what is behind it.
 
-Measured on the 9 dev scenes from the same graph-cut meshes and hulls (volume error %, cut →
-fused): masks_degraded −6.43 → −1.98, ellipsoid −1.87 → +0.4, two_items −3.05 → +0.6,
-banana −1.61 → +1.3, concave −1.28 → +0.2, donut +0.57 → +0.5, loaf +0.67 → +1.0, lowtex
-+0.21 → +1.0, ar_noisy +2.71 (of which +2.5 is AR scale error) → +3.4; MAPE 2.05 → 1.11 %;
-the 40-frame demo apple +7.16 → +3.28. With ``fill_seen``: MAPE 1.73 %, donut +2.0.
+Measured on the 9 dev scenes (benchmarks/README.md, 2026-12-14; the graph cut alone → fused,
+volume error %, each pair from the same run): ellipsoid −1.96 → +0.30, donut +0.47 → +0.53,
+loaf +0.68 → +0.82, banana −0.43 → +1.66, concave −1.43 → +0.23, lowtex −0.40 → +0.91,
+masks_degraded −6.04 → −2.09, ar_noisy +2.70 → +3.69 (+2.5 of it AR scale), two_items
+−3.45 → +0.46; MAPE 1.95 → 1.19 %. The 40-frame demo apple: +7.16 → +3.1. On the same
+meshes and hulls ``fill_seen`` gave MAPE 1.73 % where underside-only gave 1.22 % (both
+without the 3 mm floor).
 
 The fused grid is meshed by marching cubes (−0.03 to −0.15 % volume on the true meshes of
 the dev scenes at 0.5–0.75 mm voxels) and then refined like the cut's mesh.
