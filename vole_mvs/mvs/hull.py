@@ -29,11 +29,11 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 from scipy.optimize import linprog
-from skimage.measure import marching_cubes
 
 from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.refine import signed_volume_m3
 from vole_mvs.mvs.views import View
+from vole_mvs.mvs.voxels import level_set_mesh
 
 _EMPTY, _SPLIT, _FULL = np.int8(-1), np.int8(0), np.int8(1)
 
@@ -512,19 +512,8 @@ def carve_visual_hull(
     fractional = float(np.clip(phi / vox + 0.5, 0.0, 1.0).sum()) * vox**3 * 1e6
     # A layer of empty voxels all round closes the surface where the item meets the bounds.
     padded = np.pad(phi, 1, constant_values=-clip)
-    # A sample on (or within rounding of) the level set makes marching cubes put several
-    # vertices on it: zero-area triangles that turn non-manifold once vertices are merged.
-    eps = np.float32(1e-3 * vox)
-    near0 = np.abs(padded) < eps
-    padded[near0] = np.where(padded[near0] < 0, -eps, eps)
-    verts, faces, _, _ = marching_cubes(padded, level=0.0, spacing=(vox, vox, vox))
-    verts = verts + (lo - 0.5 * vox)
-    faces = faces.astype(np.int64)
-    volume = signed_volume_m3(verts, faces)
-    if volume < 0:
-        faces = faces[:, ::-1].copy()
-        volume = -volume
-    mesh = trimesh.Trimesh(verts, faces, process=False)
+    mesh = level_set_mesh(padded, 0.0, vox, lo - 0.5 * vox)
+    volume = signed_volume_m3(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     stats = {
         "levels": level_stats,
         "views_used": len(pvs),

@@ -9,6 +9,8 @@ import trimesh
 from scipy import ndimage
 from skimage.measure import marching_cubes
 
+from vole_mvs.mvs.refine import signed_volume_m3
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -68,13 +70,27 @@ def occupancy(mesh: trimesh.Trimesh, grid: Grid) -> np.ndarray:
     return np.ascontiguousarray(inside.transpose(0, 2, 1))
 
 
+def level_set_mesh(field: np.ndarray, level: float, h: float,
+                   origin: np.ndarray) -> trimesh.Trimesh:
+    """Outward-wound marching-cubes mesh of ``field > level``; sample (i, j, k) lies at
+    ``origin + h (i, j, k)``. The field must be below ``level`` all round its border for the
+    surface to be closed."""
+    f = np.asarray(field, dtype=np.float32).copy()
+    # A sample on (or within rounding of) the level makes marching cubes put several
+    # vertices on it: zero-area triangles that turn non-manifold once vertices are merged.
+    eps = np.float32(1e-3 * max(h, 1e-12))
+    near = np.abs(f - level) < eps
+    f[near] = np.where(f[near] < level, level - eps, level + eps)
+    verts, faces, _, _ = marching_cubes(f, level=level, spacing=(h, h, h))
+    verts = verts + np.asarray(origin, dtype=np.float64)
+    faces = faces.astype(np.int64)
+    if signed_volume_m3(verts, faces) < 0:
+        faces = faces[:, ::-1].copy()
+    return trimesh.Trimesh(verts, faces, process=False)
+
+
 def surface(occ: np.ndarray, grid: Grid, smooth_voxels: float = 0.7) -> trimesh.Trimesh:
     """Closed, outward-wound mesh of a bool grid (marching cubes of the lightly blurred grid,
     so the surface passes between voxel centres instead of along a staircase)."""
     field = ndimage.gaussian_filter(np.pad(occ, 2).astype(np.float32), smooth_voxels)
-    verts, faces, _, _ = marching_cubes(field, 0.5, spacing=(grid.h,) * 3)
-    verts += grid.origin - 2 * grid.h
-    mesh = trimesh.Trimesh(verts, faces, process=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+    return level_set_mesh(field, 0.5, grid.h, grid.origin - 2 * grid.h)
