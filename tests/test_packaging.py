@@ -109,6 +109,11 @@ def test_ci_sets_up_with_the_script_then_runs_the_readme_test_command():
     setup = steps.index(f"bash {SETUP}")
     test = steps.index(readme_test_command())
     assert setup < test
+    # the real-binary tests need Debian's colmap on a fresh machine: CI installs it itself
+    # and checks that it runs before anything else
+    apt = [i for i, st in enumerate(steps) if "apt-get install" in st and " colmap" in st]
+    check = [i for i, st in enumerate(steps) if st.startswith("QT_QPA_PLATFORM=offscreen colmap")]
+    assert apt and check and apt[0] < check[0] < setup, steps
 
 
 def test_readme_make_commands_are_make_targets():

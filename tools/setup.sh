@@ -9,11 +9,16 @@ PYTHON="${PYTHON:-python3}"
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 
-# colmap is required, not optional: the pipeline and the tests run the real binary.
-if ! command -v colmap >/dev/null 2>&1 || [ "${VOLE_FORCE_APT:-0}" = "1" ]; then
+# colmap is required, not optional: the pipeline and the tests run the real binary. Each
+# system package is installed when it is missing (a machine may have colmap but no venv).
+NEED=""
+command -v colmap >/dev/null 2>&1 || NEED="$NEED colmap"
+"$PYTHON" -c "import ensurepip, venv" >/dev/null 2>&1 || NEED="$NEED python3-venv python3-pip"
+command -v make >/dev/null 2>&1 || NEED="$NEED make"
+if [ -n "$NEED" ] || [ "${VOLE_FORCE_APT:-0}" = "1" ]; then
   export DEBIAN_FRONTEND=noninteractive
   $SUDO apt-get update -qq
-  $SUDO apt-get install -y -qq --no-install-recommends colmap python3-venv python3-pip >/dev/null
+  $SUDO apt-get install -y -qq --no-install-recommends ${NEED:-colmap python3-venv python3-pip make} >/dev/null
 fi
 if ! QT_QPA_PLATFORM=offscreen colmap help >/dev/null 2>&1; then
   echo "setup: colmap is not usable after installing it (apt-get install colmap)" >&2
