@@ -68,7 +68,7 @@ def test_killed_ten_times_then_resumed_gives_the_same_volume(good_run, tmp_path)
     uninterrupted run's to the last printed digit, and no half-made file is left.
 
     The workspace starts with the good run's finished sfm stage: COLMAP 3.8's CPU matcher
-    is not deterministic (FLANN), so a recomputed sparse model is another, equally valid one
+    is not deterministic, so a recomputed sparse model is another, equally valid one
     whose volume differs in the first decimal; every stage after it is deterministic, and
     those are the ones the kills interrupt here (scale, views, dense, hull, graph cut,
     refinement, preview and publishing). Killing colmap itself is tested below.

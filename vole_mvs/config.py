@@ -44,7 +44,7 @@ class ReconstructConf:
     """Longest side of the undistorted images used by masking, hull and dense stages."""
     dense: DenseSettings = field(default_factory=DenseSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
-    mesh_max_points: int = 60000
+    mesh_max_points: int = 40000
     """Food points handed to the graph-cut mesher (thinned evenly, most confident kept)."""
     refine: RefineSettings = field(default_factory=lambda: REFINE_PRESETS["default"])
     hull: HullSettings = field(default_factory=HullSettings)

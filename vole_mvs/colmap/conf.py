@@ -7,14 +7,15 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SfmConf:
-    max_image_size: int = 960
-    """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image). 640 px
-    with 1024 features halved the donut's sparse stage (48 s → 23 s) but left the
-    low-texture apple ~590 keypoints per image, and its mapper then started from a pair
-    with 27 common points and registered 2 of 80 images (two_items too)."""
-    max_num_features: int = 1536
-    """SIFT features per image. Matching cost grows with its square; the dense stage, not
-    SIFT, gives the geometry."""
+    max_image_size: int = 800
+    """Longest image side SIFT runs at (COLMAP rescales keypoints to the full image). 800 px
+    instead of 960: the donut's extraction 9.6 → 8.0 s at the same camera error. At 800 px
+    the low-texture apple has ~840 keypoints an image and its mapper's first start failed
+    (3 of 80 images); the mapper now drops such a model and starts again (max_num_models)."""
+    max_num_features: int = 1024
+    """SIFT features per image (COLMAP 3.8 keeps whole scale levels, so textured tables give
+    1.5–2× this with two orientations). 1536 cost two_items 50 s of sparse stage instead of
+    32 s at the same camera error; low-texture images stay under the limit either way."""
     max_num_orientations: int = 2
     """Orientations per SIFT feature (COLMAP's 2 adds a second keypoint to many features:
     1.3–1.6× ``max_num_features`` keypoints on textured tables). 1 made matching and
@@ -32,10 +33,20 @@ class SfmConf:
     orbit 6 partners span only ±13° and leave the mapper no pair at its 16° initialisation
     angle: one dev run in 27 then started from a weak pair and registered 4 of 80 images;
     8 span ±18°."""
+    match_backend: str = "numpy"
+    """numpy: descriptors matched here by float32 matrix products with COLMAP's rule (ratio
+    0.8, angle 0.7, mutual best), then verified by COLMAP's matches_importer (the donut's 338
+    pairs: 4.5 s instead of 21 s); colmap: COLMAP 3.8's own CPU matcher."""
+    pair_wide_angles_deg: tuple[float, ...] = (20.0, 28.0)
+    """ar_pairs: each view is also matched with the view nearest each of these angles, so
+    that the mapper finds a pair wide enough to start from (its init_min_tri_angle is 16°)."""
     sequential_overlap: int = 10
     """sequential matcher: how many following frames each frame is matched with."""
     max_num_matches: int = 32768
     """SIFT matches per pair before geometric verification."""
+    verify_max_trials: int = 1000
+    """RANSAC trials of COLMAP's geometric verification (its default 10000). LO-RANSAC finds
+    the model early: 500 kept the donut's inliers (149892 vs 149829) in 2.4 s instead of 4.1."""
     refine_focal: bool = True
     """Let bundle adjustment refine the focal length (AR focal lengths are ~1 % off)."""
     refine_extra: bool = True
@@ -51,9 +62,17 @@ class SfmConf:
     """fast_ba: most iterations of a global bundle adjustment (COLMAP: 50)."""
     ba_local_iterations: int = 20
     """fast_ba: most iterations of a local bundle adjustment (COLMAP: 25)."""
-    ba_max_refinements: int | None = None
+    ba_max_refinements: int | None = 1
     """fast_ba: bundle adjustments re-run after filtering outlier observations, None for
     COLMAP's 2 local and 5 global (1 cut the donut's mapping from 8 s to 6 s at 640 px)."""
+    ba_function_tolerance: float = 1e-3
+    """fast_ba: a bundle adjustment stops when an iteration lowers the cost by less than this
+    fraction (Ceres' function_tolerance; COLMAP sets 0: run to the iteration limit)."""
+    final_ba_tolerance: float | None = 1e-6
+    """fast_ba: after mapping, one global bundle adjustment run until the cost changes by less
+    than this fraction (Ceres' default); None: the mapper's model as it is."""
+    max_num_models: int = 2
+    """Models the mapper may keep (it drops those under 10 images and starts again)."""
     num_threads: int = -1
     """COLMAP threads (-1 = all cores)."""
 
@@ -79,5 +98,6 @@ SFM_PRESETS = {
                         pair_max_neighbors=16, fast_ba=False),
     # What a user would script with COLMAP's defaults: the baseline in benchmarks.
     "colmap_default": SfmConf(max_image_size=3200, max_num_features=8192, first_octave=-1,
-                              matcher="sequential", fast_ba=False),
+                              matcher="sequential", match_backend="colmap",
+                              verify_max_trials=10000, fast_ba=False),
 }

@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import os
+import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
-from ..errors import ReconstructionError
+from ..errors import ReconstructionError, ToolError
 from ..geometry import axes_convergence, view_angles
 from ..scene.model import Scene
 from .binary import run_colmap
 from .conf import SfmConf
-from .database import DbCamera, DbImage, create_database, database_stats
+from .database import DbCamera, DbImage, create_database, database_stats, read_image_ids
+from .matching import match_pairs
 from .model import largest_model
 
 
@@ -100,6 +103,9 @@ def select_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
 
     Views of a 360° orbit that look at the food from similar directions share most of what
     they see; that closes the loop without matching every pair (4–6× faster than exhaustive).
+    Each view also gets the partner nearest each of `pair_wide_angles_deg`: the mapper starts
+    only from a pair whose points meet at 16° or more, and the nearest partners of a dense
+    orbit are all closer than that.
     """
     centers, target = _view_geometry(scene)
     ang = view_angles(centers, target)
@@ -110,29 +116,71 @@ def select_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
         partners = [j for j in order if j != i and ang[i, j] <= conf.pair_max_angle_deg]
         for j in partners[: conf.pair_max_neighbors]:
             pairs.add((min(i, j), max(i, j)))
+        for a in conf.pair_wide_angles_deg:
+            j = int(np.argmin(np.abs(ang[i] - a)))
+            if j != i and abs(ang[i, j] - a) <= 0.25 * a:
+                pairs.add((min(i, j), max(i, j)))
         for j in range(i + 1, min(n, i + 3)):
             pairs.add((i, j))
     return sorted(pairs)
 
 
+def sequential_pairs(n: int, overlap: int) -> list[tuple[int, int]]:
+    """COLMAP's sequential_matcher pairs: the next `overlap` frames and frames 2**k ahead."""
+    pairs = {(i, i + d) for i in range(n) for d in range(1, overlap + 1) if i + d < n}
+    pairs |= {(i, i + 2**k) for i in range(n) for k in range(overlap) if i + 2**k < n}
+    return sorted(pairs)
+
+
+def frame_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
+    n = len(scene.frames)
+    if conf.matcher == "ar_pairs" and scene.has_ar:
+        return select_pairs(scene, conf)
+    if conf.matcher in ("sequential", "ar_pairs"):
+        return sequential_pairs(n, conf.sequential_overlap)
+    if conf.matcher == "exhaustive":
+        return [(i, j) for i in range(n) for j in range(i + 1, n)]
+    raise ValueError(f"unknown matcher {conf.matcher}")
+
+
+def _colmap_matcher(db: Path, scene: Scene, conf: SfmConf, pairs_path: Path, log: Path,
+                    common: dict) -> None:
+    if conf.matcher == "ar_pairs" and scene.has_ar:
+        run_colmap("matches_importer", {**common, "match_list_path": pairs_path,
+                                        "match_type": "pairs"}, log)
+    elif conf.matcher in ("sequential", "ar_pairs"):
+        run_colmap("sequential_matcher", {**common,
+                   "SequentialMatching.overlap": conf.sequential_overlap,
+                   "SequentialMatching.loop_detection": 0}, log)
+    else:
+        run_colmap("exhaustive_matcher", common, log)
+
+
 def match_features(db: Path, images: ImageSet, scene: Scene, conf: SfmConf, work: Path,
-                   log: Path) -> float:
+                   log: Path) -> dict[str, float]:
+    """Match and verify the frame pairs; seconds of each step."""
     common = {"database_path": db, "SiftMatching.use_gpu": 0,
               "SiftMatching.num_threads": conf.num_threads,
-              "SiftMatching.max_num_matches": conf.max_num_matches}
-    if conf.matcher == "ar_pairs" and scene.has_ar:
-        pairs = select_pairs(scene, conf)
-        path = work / "pairs.txt"
-        path.write_text("".join(f"{images.names[i]} {images.names[j]}\n" for i, j in pairs))
-        return run_colmap("matches_importer", {**common, "match_list_path": path,
-                                               "match_type": "pairs"}, log)
-    if conf.matcher in ("sequential", "ar_pairs"):
-        return run_colmap("sequential_matcher", {**common,
-                          "SequentialMatching.overlap": conf.sequential_overlap,
-                          "SequentialMatching.loop_detection": 0}, log)
-    if conf.matcher == "exhaustive":
-        return run_colmap("exhaustive_matcher", common, log)
-    raise ValueError(f"unknown matcher {conf.matcher}")
+              "SiftMatching.max_num_matches": conf.max_num_matches,
+              "SiftMatching.max_num_trials": conf.verify_max_trials}
+    pairs = frame_pairs(scene, conf)
+    pairs_path = work / "pairs.txt"
+    pairs_path.write_text("".join(f"{images.names[i]} {images.names[j]}\n" for i, j in pairs))
+    if conf.match_backend == "colmap":
+        t0 = time.perf_counter()
+        _colmap_matcher(db, scene, conf, pairs_path, log, common)
+        return {"match": round(time.perf_counter() - t0, 2)}
+    if conf.match_backend != "numpy":
+        raise ValueError(f"unknown match backend {conf.match_backend}")
+    t0 = time.perf_counter()
+    ids = read_image_ids(db)
+    match_pairs(db, [(ids[images.names[i]], ids[images.names[j]]) for i, j in pairs],
+                max_num_matches=conf.max_num_matches)
+    t1 = time.perf_counter()
+    # matches_importer finds the matches in the database and only verifies them.
+    run_colmap("matches_importer", {**common, "match_list_path": pairs_path,
+                                    "match_type": "pairs"}, log)
+    return {"match": round(t1 - t0, 2), "verify": round(time.perf_counter() - t1, 2)}
 
 
 def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -> Path:
@@ -143,7 +191,12 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
         "Mapper.ba_refine_focal_length": conf.refine_focal,
         "Mapper.ba_refine_principal_point": 0,
         "Mapper.ba_refine_extra_params": conf.refine_extra,
-        "Mapper.multiple_models": 0,
+        # A start from a bad pair ends in a model of a few images; with multiple models
+        # COLMAP drops such a model and starts again from another pair (the low-texture apple
+        # at 800 px: 3 of 80 images with one model, 80 of 80 with this), and a second model
+        # may hold frames the first could not take (largest_model picks).
+        "Mapper.multiple_models": 1,
+        "Mapper.max_num_models": conf.max_num_models,
         "Mapper.extract_colors": 1,
     }
     if conf.fast_ba:
@@ -151,11 +204,46 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
                      "Mapper.ba_global_points_ratio": conf.ba_global_ratio,
                      "Mapper.ba_global_max_num_iterations": conf.ba_global_iterations,
                      "Mapper.ba_local_max_num_iterations": conf.ba_local_iterations})
+        if conf.ba_function_tolerance > 0:
+            opts.update({"Mapper.ba_local_function_tolerance": conf.ba_function_tolerance,
+                         "Mapper.ba_global_function_tolerance": conf.ba_function_tolerance})
         if conf.ba_max_refinements is not None:
             opts.update({"Mapper.ba_local_max_refinements": conf.ba_max_refinements,
                          "Mapper.ba_global_max_refinements": conf.ba_max_refinements})
-    run_colmap("mapper", opts, log)
+    try:
+        run_colmap("mapper", opts, log)
+    except ToolError as e:
+        if "failed to create sparse model" not in e.tail:
+            raise
+        # Every start ended in a model under 10 images and was dropped; map once more keeping
+        # the first, so that the caller can say how many images could be registered.
+        shutil.rmtree(out)
+        out.mkdir()
+        run_colmap("mapper", {**opts, "Mapper.multiple_models": 0},
+                   log.with_name(log.stem + "_single_model.log"))
     return largest_model(out)
+
+
+def polish_model(model: Path, conf: SfmConf, log: Path) -> None:
+    """One full global bundle adjustment of the mapped model, in place.
+
+    The mapper's bundle adjustments stop early under fast_ba; this one runs until the cost
+    changes by less than final_ba_tolerance (7 iterations, 1.5 s on the donut, and it moved
+    the focal length by 0.15 % towards the truth and the volume from +1.7 % to +0.8 %).
+    """
+    polished = model.with_name(model.name + "-polished")
+    shutil.rmtree(polished, ignore_errors=True)
+    polished.mkdir()
+    run_colmap("bundle_adjuster", {
+        "input_path": model, "output_path": polished,
+        "BundleAdjustment.function_tolerance": conf.final_ba_tolerance,
+        "BundleAdjustment.refine_focal_length": conf.refine_focal,
+        "BundleAdjustment.refine_principal_point": 0,
+        "BundleAdjustment.refine_extra_params": conf.refine_extra,
+    }, log)
+    for f in polished.iterdir():
+        f.replace(model / f.name)
+    polished.rmdir()
 
 
 def check_features(db: Path, n_images: int) -> dict:
