@@ -44,6 +44,16 @@ class BenchScene:
         return json.loads((self.gt / "gt.json").read_text())
 
 
+SFM_STEPS = {"extract": ("extract",), "match": ("match", "verify"), "map": ("map", "polish")}
+
+
+def sfm_steps(seconds: dict) -> dict[str, float]:
+    """SfM seconds as extract / match / map: our descriptor matching and COLMAP's verification
+    of it count as match, the final bundle adjustment as map (plain COLMAP has neither)."""
+    return {k: round(sum(seconds.get(p, 0.0) for p in parts), 2)
+            for k, parts in SFM_STEPS.items() if any(p in seconds for p in parts)}
+
+
 def env() -> dict[str, str]:
     e = dict(os.environ)
     e.setdefault("QT_QPA_PLATFORM", "offscreen")

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .common import sfm_steps  # noqa: E402
+
 STAGE_ORDER = ("load", "sfm extract", "sfm match", "sfm map", "sfm", "scale", "views",
                "automask", "masking", "hull", "dense", "mesh")
 
@@ -18,12 +20,11 @@ def split_sfm(rec: dict) -> dict:
     """A run's stage seconds with the SfM split into COLMAP's extract / match / map (it is
     most of the time); "sfm" keeps the rest (database, checks)."""
     sec = dict(rec["seconds"])
-    parts = rec.get("sfm_seconds") or {}
+    parts = sfm_steps(rec.get("sfm_seconds") or {})
     if "sfm" in sec and parts:
-        for k in ("extract", "match", "map"):
-            sec[f"sfm {k}"] = parts.get(k, 0.0)
-        sec["sfm"] = max(sec["sfm"] - sum(parts.get(k, 0.0) for k in ("extract", "match",
-                                                                       "map")), 0.0)
+        for k, v in parts.items():
+            sec[f"sfm {k}"] = v
+        sec["sfm"] = max(sec["sfm"] - sum(parts.values()), 0.0)
     return sec
 
 

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import BenchScene, env, fresh, log
+from .common import SFM_STEPS, BenchScene, env, fresh, log, sfm_steps
 from .proc import run_measured
 from .report import fmt, stamp, table
 
@@ -95,7 +95,8 @@ def section(data: dict) -> str:
                 rows.append([scene, r["variant"], f"failed: {r['failed']}"] + [""] * 7)
                 continue
             s, c = r["seconds"], r["cameras"]
-            rows.append([scene, r["variant"], s.get("extract"), s.get("match"), s.get("map"),
+            g = sfm_steps(s)
+            rows.append([scene, r["variant"], g.get("extract"), g.get("match"), g.get("map"),
                          s["total"], fmt(r["peak_mb"], 0),
                          f"{r['images_registered']}/{r['images_total']}",
                          c["center_rms_mm"], fmt(c["scale_error_pct"], 3)])
@@ -104,8 +105,8 @@ def section(data: dict) -> str:
             ok_t = ratio <= TARGET_RATIO
             ok_r = ours["images_registered"] == ours["images_total"]
             ok_s = abs(ours["cameras"]["scale_error_pct"]) <= TARGET_SCALE_PCT
-            stage = ", ".join(f"{k} {ours['seconds'][k] / base['seconds'][k]:.2f}×"
-                              for k in ("extract", "match", "map") if base["seconds"].get(k))
+            go, gb = sfm_steps(ours["seconds"]), sfm_steps(base["seconds"])
+            stage = ", ".join(f"{k} {go[k] / gb[k]:.2f}×" for k in SFM_STEPS if gb.get(k))
             notes.append(f"- **{scene}**: ours / COLMAP time = **{ratio:.3f}×** ({stage}); "
                          f"targets: time ≤ {TARGET_RATIO}× {'✅' if ok_t else '❌'}, all frames "
                          f"registered {'✅' if ok_r else '❌'}, |scale error| ≤ "

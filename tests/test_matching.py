@@ -145,7 +145,7 @@ def test_pairs_include_a_wide_partner_for_the_mappers_start():
     for i in range(80):
         partners = [b if a == i else a for a, b in pairs if i in (a, b)]
         assert abs(max(ang[i, partners]) - wide) <= 0.25 * wide
-    # the 8 nearest alone stay well short of it on this orbit
+    # the nearest partners alone stay well short of it on this orbit
     narrow = sfm.select_pairs(scene, replace(conf, pair_wide_angles_deg=()))
     assert max(ang[i, j] for i, j in narrow) < 0.75 * wide
     assert len(pairs) < 6 * 80

@@ -44,8 +44,10 @@ class ReconstructConf:
     """Longest side of the undistorted images used by masking, hull and dense stages."""
     dense: DenseSettings = field(default_factory=DenseSettings)
     mesh: MeshSettings = field(default_factory=MeshSettings)
-    mesh_max_points: int = 40000
-    """Food points handed to the graph-cut mesher (thinned evenly, most confident kept)."""
+    mesh_max_points: int = 50000
+    """Food points handed to the graph-cut mesher (thinned evenly, most confident kept). The
+    concave item's volume error at 30k / 40k / 50k / 60k points: +1.14 / +0.94 / +0.36 /
+    +0.38 %; the mesh stage takes ~1 s more per 10k."""
     refine: RefineSettings = field(default_factory=lambda: REFINE_PRESETS["default"])
     hull: HullSettings = field(default_factory=HullSettings)
     fusion: FusionSettings = field(default_factory=FusionSettings)

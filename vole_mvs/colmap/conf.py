@@ -28,11 +28,11 @@ class SfmConf:
     """ar_pairs (pairs chosen from AR poses, matches_importer) | sequential | exhaustive."""
     pair_max_angle_deg: float = 35.0
     """ar_pairs: largest angle between two views seen from the food for them to be matched."""
-    pair_max_neighbors: int = 8
+    pair_max_neighbors: int = 6
     """ar_pairs: at most this many partners per image (closest by angle). On an 80-frame
-    orbit 6 partners span only ±13° and leave the mapper no pair at its 16° initialisation
-    angle: one dev run in 27 then started from a weak pair and registered 4 of 80 images;
-    8 span ±18°."""
+    orbit 6 span only ±13°, short of the mapper's 16° initialisation angle (one dev run in
+    27 then registered 4 of 80 images); the wide partners below now give it that pair, and 6
+    instead of 8 took the donut's sparse stage from 20.5 to 18.4 s at the same camera error."""
     match_backend: str = "numpy"
     """numpy: descriptors matched here by float32 matrix products with COLMAP's rule (ratio
     0.8, angle 0.7, mutual best), then verified by COLMAP's matches_importer (the donut's 338
@@ -92,7 +92,7 @@ class AlignConf:
 
 
 SFM_PRESETS = {
-    "fast": SfmConf(max_image_size=800, max_num_features=1024, pair_max_neighbors=6),
+    "fast": SfmConf(max_image_size=640, max_num_features=1024, pair_max_neighbors=5),
     "default": SfmConf(),
     "accurate": SfmConf(max_image_size=1600, max_num_features=4096, first_octave=-1,
                         pair_max_neighbors=16, fast_ba=False),

@@ -45,6 +45,11 @@ def _cameras_for(scene: Scene) -> tuple[list[DbCamera], list[int]]:
             k = f.intrinsics
             params = (k.fx, k.fy, k.cx, k.cy, *k.dist)
             model = k.model if k.dist else "PINHOLE"
+            if model == "PINHOLE" and abs(k.fx - k.fy) <= 1e-4 * k.fx:
+                # Square pixels, as AR apps report them: one focal length for bundle
+                # adjustment to refine. With fx and fy free, the 80-frame ellipsoid's fy came
+                # out 0.35 % short of the truth and its volume 1 % high.
+                model, params = "SIMPLE_PINHOLE", ((k.fx + k.fy) / 2, k.cx, k.cy)
             key = (model, k.width, k.height, tuple(round(p, 3) for p in params))
             cam = DbCamera(model, k.width, k.height, params, True)
         else:

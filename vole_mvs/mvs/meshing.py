@@ -42,8 +42,10 @@ largest are dropped, so the result is watertight, consistently wound and has pos
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import maxflow
@@ -329,8 +331,25 @@ class _Walker:
         self.max_steps = max_steps
         self.eps = eps
         self.lost = 0
+        self._lock = threading.Lock()
 
-    def walk(self, cell, o, d, s, s_end):
+    def walk(self, cell, o, d, s, s_end, workers: int = 2):
+        """`walk_one` over `workers` contiguous slices of the rays in threads (numpy's array
+        loops release the GIL, so two slices take ~0.6x the time of one on 2 cores)."""
+        n = cell.shape[0]
+        if workers <= 1 or n < 20000:
+            return self.walk_one(cell, o, d, s, s_end)
+        cuts = np.linspace(0, n, workers + 1).astype(int)
+        with ThreadPoolExecutor(workers) as ex:
+            parts = list(ex.map(lambda ab: self.walk_one(*(a[ab[0]:ab[1]] for a in
+                                                           (cell, o, d, s, s_end))),
+                                zip(cuts[:-1], cuts[1:], strict=True)))
+        final = np.concatenate([p[0] for p in parts])
+        rays = np.concatenate([p[1] + a for p, a in zip(parts, cuts[:-1], strict=True)])
+        rest = tuple(np.concatenate([p[i] for p in parts]) for i in range(2, 7))
+        return (final, rays, *rest)
+
+    def walk_one(self, cell, o, d, s, s_end):
         """Walk rays o + s d (unit d) from ``cell`` (containing o + s d) until s_end.
 
         Returns the cell holding each ray's end (-1: it left the hull, or was lost), and the
@@ -345,7 +364,7 @@ class _Walker:
         prev = np.full(ids.size, -1, dtype=np.int64)
         rec: list[tuple[np.ndarray, ...]] = []
         T, nb = self.T, self.nb
-        steps = 0
+        steps = lost = 0
         while ids.size and steps < self.max_steps:
             steps += 1
             Tm = T[c]
@@ -382,7 +401,7 @@ class _Walker:
                 s_new = sa[st] + 10 * self.eps
                 loc = self.tri.find_simplex(oa[st] + s_new[:, None] * da[st])
                 ok = (loc >= 0) & (loc != c[st])
-                self.lost += int((~ok).sum())
+                lost += int((~ok).sum())
                 st, loc, s_new = st[ok], loc[ok], s_new[ok]
             else:
                 st = np.zeros(0, dtype=np.int64)
@@ -392,7 +411,8 @@ class _Walker:
             sel = np.concatenate([keep, st]) if st.size else keep
             ids, oa, da, ea = ids[sel], oa[sel], da[sel], ea[sel]
             c, prev, sa = nxt_c, nxt_prev, nxt_s
-        self.lost += ids.size
+        with self._lock:
+            self.lost += lost + ids.size
         if rec:
             out = tuple(np.concatenate([r[i] for r in rec]) for i in range(6))
         else:
