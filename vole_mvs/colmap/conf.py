@@ -44,9 +44,10 @@ class SfmConf:
     """sequential matcher: how many following frames each frame is matched with."""
     max_num_matches: int = 32768
     """SIFT matches per pair before geometric verification."""
-    verify_max_trials: int = 1000
+    verify_max_trials: int = 500
     """RANSAC trials of COLMAP's geometric verification (its default 10000). LO-RANSAC finds
-    the model early: 500 kept the donut's inliers (149892 vs 149829) in 2.4 s instead of 4.1."""
+    the model early: 500 kept the donut's inliers (149892 vs 149829) in 2.4 s instead of
+    4.1, and the low-texture apple's (83489 vs 83493 with 1000)."""
     refine_focal: bool = True
     """Let bundle adjustment refine the focal length (AR focal lengths are ~1 % off)."""
     refine_extra: bool = True
@@ -75,6 +76,12 @@ class SfmConf:
     """Models the mapper may keep (it drops those under 10 images and starts again)."""
     num_threads: int = -1
     """COLMAP threads (-1 = all cores)."""
+    verify_threads: int | None = 1
+    """Threads of the geometric verification (None: num_threads). COLMAP's RANSAC draws from
+    one random sequence per thread, so with 2 threads the inliers depend on which thread took
+    which pair: the low-texture apple's volume then varied by 0.9 % between fresh runs
+    (the graph cut amplifies the small differences); with 1 the run is repeatable to the
+    last digit, for +1 s."""
 
 
 @dataclass(frozen=True)
@@ -99,5 +106,6 @@ SFM_PRESETS = {
     # What a user would script with COLMAP's defaults: the baseline in benchmarks.
     "colmap_default": SfmConf(max_image_size=3200, max_num_features=8192, first_octave=-1,
                               matcher="sequential", match_backend="colmap",
-                              verify_max_trials=10000, fast_ba=False),
+                              verify_max_trials=10000, verify_threads=None,
+                              max_num_models=50, fast_ba=False),
 }

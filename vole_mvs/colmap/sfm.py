@@ -183,6 +183,8 @@ def match_features(db: Path, images: ImageSet, scene: Scene, conf: SfmConf, work
                 max_num_matches=conf.max_num_matches)
     t1 = time.perf_counter()
     # matches_importer finds the matches in the database and only verifies them.
+    if conf.verify_threads is not None:
+        common["SiftMatching.num_threads"] = conf.verify_threads
     run_colmap("matches_importer", {**common, "match_list_path": pairs_path,
                                     "match_type": "pairs"}, log)
     return {"match": round(t1 - t0, 2), "verify": round(time.perf_counter() - t1, 2)}
