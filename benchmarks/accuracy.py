@@ -14,7 +14,9 @@ from .common import BenchScene, log, run_vole
 from .metrics import mape, mean_std, spread_pct
 from .report import CHAMFER_HEAD, CHAMFER_NOTE, Sink, chamfer_cell, fmt, pm, stamp, table
 
-BASELINE_SCENES = ("donut", "banana", "concave")
+BASELINE_SCENES = ("donut", "banana", "concave", "lowtex", "two_items")
+"""Scenes that also get baseline (a) and the separate method runs: a ring, a long item, a
+concave one, a low-texture one and two items (baseline (a) takes ~3.5 min a scene)."""
 TARGET_PIPELINE_RATIO = 0.2
 TARGET_PEAK_MB = 4096
 TARGET_REPEAT_PCT = 0.5

@@ -1,8 +1,9 @@
 """Issue 2: our sparse stage against plain COLMAP on the same images, same run.
 
 Both variants run `vole_mvs.sparse.main` and then the same AR Sim3 alignment
-(`vole_mvs.scale.main`); only the SfM settings differ: the default SfmConf (SIFT at 960 px,
-2048 features, first octave 0, pairs chosen from the AR poses, lighter bundle adjustment)
+(`vole_mvs.scale.main`); only the SfM settings differ: the default SfmConf (SIFT at 800 px,
+1024 features, first octave 0, pairs chosen from the AR poses, descriptors matched by
+matrix products and verified by COLMAP, lighter bundle adjustment then one full one)
 against SFM_PRESETS["colmap_default"] (what COLMAP's defaults give: 8192 features at
 first octave -1, sequential matcher, mapper). Each runs as its own child process in a fresh
 workspace, so their time and memory are measured alike.

@@ -68,7 +68,9 @@ class SfmConf:
     COLMAP's 2 local and 5 global (1 cut the donut's mapping from 8 s to 6 s at 640 px)."""
     ba_function_tolerance: float = 1e-3
     """fast_ba: a bundle adjustment stops when an iteration lowers the cost by less than this
-    fraction (Ceres' function_tolerance; COLMAP sets 0: run to the iteration limit)."""
+    fraction (Ceres' function_tolerance; COLMAP sets 0: run to the iteration limit). 1e-3
+    took the donut's mapping from 12.4 to 7.6 s; on the loaf it let the model bend in 1 of 3
+    runs, which the AR check caught (mapped again with full bundle adjustment: 111 s, not 64)."""
     final_ba_tolerance: float | None = 1e-6
     """fast_ba: after mapping, one global bundle adjustment run until the cost changes by less
     than this fraction (Ceres' default); None: the mapper's model as it is."""

@@ -335,7 +335,7 @@ class _Walker:
 
     def walk(self, cell, o, d, s, s_end, workers: int = 2):
         """`walk_one` over `workers` contiguous slices of the rays in threads (numpy's array
-        loops release the GIL, so two slices take ~0.6x the time of one on 2 cores)."""
+        loops release the GIL: two slices took 0.75x the time of one on 2 cores)."""
         n = cell.shape[0]
         if workers <= 1 or n < 20000:
             return self.walk_one(cell, o, d, s, s_end)
