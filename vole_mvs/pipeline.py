@@ -83,9 +83,8 @@ def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_inver
     except ReconstructionError as e:
         if not (conf.sfm.fast_ba and conf.align.scale_from == "ar"):
             raise
-        # Bundle adjustments cut short can leave a bent model (seen once, on the banana,
-        # with shorter ones than the defaults); one the AR positions contradict is mapped
-        # again in full.
+        # Bundle adjustments cut short can leave a bent model (the loaf: 1 run in 3 with the
+        # defaults); one the AR positions contradict is mapped again in full.
         warnings.append(f"the SfM model disagreed with the AR positions ({e.message}); "
                         "mapped again with COLMAP's full bundle adjustment")
         conf = replace(conf, sfm=replace(conf.sfm, fast_ba=False))

@@ -137,23 +137,31 @@ def sequential_pairs(n: int, overlap: int) -> list[tuple[int, int]]:
     return sorted(pairs)
 
 
-def frame_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
-    n = len(scene.frames)
-    if conf.matcher == "ar_pairs" and scene.has_ar:
-        return select_pairs(scene, conf)
-    if conf.matcher in ("sequential", "ar_pairs"):
-        return sequential_pairs(n, conf.sequential_overlap)
-    if conf.matcher == "exhaustive":
-        return [(i, j) for i in range(n) for j in range(i + 1, n)]
+def matcher_kind(scene: Scene, conf: SfmConf) -> str:
+    """The pairing actually used: ar_pairs needs AR poses and falls back to sequential."""
+    if conf.matcher == "ar_pairs":
+        return "ar_pairs" if scene.has_ar else "sequential"
+    if conf.matcher in ("sequential", "exhaustive"):
+        return conf.matcher
     raise ValueError(f"unknown matcher {conf.matcher}")
 
 
-def _colmap_matcher(db: Path, scene: Scene, conf: SfmConf, pairs_path: Path, log: Path,
+def frame_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
+    n = len(scene.frames)
+    kind = matcher_kind(scene, conf)
+    if kind == "ar_pairs":
+        return select_pairs(scene, conf)
+    if kind == "sequential":
+        return sequential_pairs(n, conf.sequential_overlap)
+    return [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+
+def _colmap_matcher(kind: str, conf: SfmConf, pairs_path: Path, log: Path,
                     common: dict) -> None:
-    if conf.matcher == "ar_pairs" and scene.has_ar:
+    if kind == "ar_pairs":
         run_colmap("matches_importer", {**common, "match_list_path": pairs_path,
                                         "match_type": "pairs"}, log)
-    elif conf.matcher in ("sequential", "ar_pairs"):
+    elif kind == "sequential":
         run_colmap("sequential_matcher", {**common,
                    "SequentialMatching.overlap": conf.sequential_overlap,
                    "SequentialMatching.loop_detection": 0}, log)
@@ -173,7 +181,7 @@ def match_features(db: Path, images: ImageSet, scene: Scene, conf: SfmConf, work
     pairs_path.write_text("".join(f"{images.names[i]} {images.names[j]}\n" for i, j in pairs))
     if conf.match_backend == "colmap":
         t0 = time.perf_counter()
-        _colmap_matcher(db, scene, conf, pairs_path, log, common)
+        _colmap_matcher(matcher_kind(scene, conf), conf, pairs_path, log, common)
         return {"match": round(time.perf_counter() - t0, 2)}
     if conf.match_backend != "numpy":
         raise ValueError(f"unknown match backend {conf.match_backend}")

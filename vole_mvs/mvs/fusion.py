@@ -25,13 +25,13 @@ On a voxel grid (``voxel_m``):
   confident, lie 2–3 mm inside the surface and "carve" its interior, and the tent a hull
   puts over a ring's hole survives wherever a rim hides what is behind it.
 
-Measured on the 9 dev scenes (benchmarks/README.md, 2026-12-14; the graph cut alone → fused,
-volume error %, each pair from the same run): ellipsoid −1.96 → +0.30, donut +0.47 → +0.53,
-loaf +0.68 → +0.82, banana −0.43 → +1.66, concave −1.43 → +0.23, lowtex −0.40 → +0.91,
-masks_degraded −6.04 → −2.09, ar_noisy +2.70 → +3.69 (+2.5 of it AR scale), two_items
-−3.45 → +0.46; MAPE 1.95 → 1.19 %. The 40-frame demo apple: +7.16 → +3.1. On the same
-meshes and hulls ``fill_seen`` gave MAPE 1.73 % where underside-only gave 1.22 % (both
-without the 3 mm floor).
+Measured on the 9 dev scenes (benchmarks/README.md, 2026-12-14 05:35, 3 runs each; the graph
+cut alone → fused, volume error %, each pair from the same runs): ellipsoid −2.48 → −0.07,
+donut +1.76 → +1.60, loaf +0.49 → +0.61, banana +0.97 → +1.82, concave −1.08 → +0.37,
+lowtex −0.96 → +1.18, masks_degraded −6.21 → −2.08, ar_noisy +3.00 → +3.90 (+2.5 of it AR
+scale), two_items −2.89 → +0.83; MAPE 2.20 → 1.38 %. On an earlier run's meshes and hulls
+``fill_seen`` gave MAPE 1.73 % where underside-only gave 1.22 % (both without the 3 mm
+floor).
 
 The fused grid is meshed by marching cubes (−0.03 to −0.15 % volume on the true meshes of
 the dev scenes at 0.5–0.75 mm voxels) and then refined like the cut's mesh.
