@@ -89,6 +89,15 @@ EXTENT_PER_CBRT_VOLUME = {"superquadric": 1.63, "blob": 1.52, "donut": 1.86, "lo
 it instead of meshing every solid (the scale error depends on the orbit, not the mesh)."""
 
 
+BOUND_NOTE = (
+    "Bound = the Cramér–Rao bound of the scale (`vole_mvs.metric.drift.scale_bound`) for "
+    "the scene's true orbit and the renderer's own white-noise and random-walk levels, the "
+    "SfM taken as exact: no unbiased estimator from the AR centres has a smaller standard "
+    "error, and the renderer's smooth one-way drift and the SfM's own error only add to "
+    "it. \"bound mean abs\" = √(2/π) × that SE: the mean |error| of an estimator that "
+    "reaches it.")
+
+
 def _ar_run(f: dict) -> dict:
     """The scene's true orbit and AR poses as the renderer draws them, without images: the
     SfM model is taken as exact (the true centres under a random similarity), so only the
@@ -98,7 +107,7 @@ def _ar_run(f: dict) -> dict:
     from scipy.spatial.transform import Rotation
 
     from tools.render_scene import CaptureSpec, ar_poses, true_intrinsics, true_poses
-    from vole_mvs.metric.drift import fit_scale_with_drift
+    from vole_mvs.metric.drift import fit_scale_with_drift, scale_bound
     from vole_mvs.metric.sim3 import robust_sim3
 
     size = EXTENT_PER_CBRT_VOLUME[f["family"]] * (f["volume_ml"] * 1e-6) ** (1 / 3)
@@ -110,7 +119,7 @@ def _ar_run(f: dict) -> dict:
                        ar_drift_mm=f["ar_drift_mm"], ar_rot_deg=f["ar_rot_deg"])
     mesh = SimpleNamespace(extents=np.array([size, 0.6 * size, size]))
     world = SimpleNamespace(centre=np.array([0.0, -0.7, 0.0]), table_y=-0.7, board=None,
-                            items=[SimpleNamespace(mesh=mesh)])
+                            plate=None, items=[SimpleNamespace(mesh=mesh)])
     poses = true_poses(spec, world)
     ar, _ = ar_poses(spec, poses, true_intrinsics(spec))
     rng = np.random.default_rng([f["seed"], 55])
@@ -124,6 +133,12 @@ def _ar_run(f: dict) -> dict:
     rec["sim3"] = {"scale_error_pct": round((plain / s_true - 1) * 100, 4)}
     rec["drift_gls"] = {"scale_error_pct": round((fit.sim3.s / s_true - 1) * 100, 4),
                         "scale_se_pct": round(fit.scale_se_rel * 100, 4)}
+    # the renderer's own error levels (ar_poses): white noise and walk, per axis
+    n = len(src)
+    bound = scale_bound(poses[:, :3, 3], np.arange(n, dtype=float),
+                        f["ar_noise_mm"] / 1000 / np.sqrt(3),
+                        f["ar_walk_mm"] / 1000 / np.sqrt(3 * max(n - 1, 1)))
+    rec["bound_se_pct"] = round(bound * 100, 4)
     return rec
 
 
@@ -194,7 +209,7 @@ def _errors(recs: list[dict], est: str) -> np.ndarray:
                      if "scale_error_pct" in r.get(est, {})])
 
 
-def _summary_row(label: str, recs: list[dict]) -> list:
+def _summary_row(label: str, recs: list[dict], bound: bool = False) -> list:
     row: list = [label, len(recs)]
     for est in ESTIMATORS:
         e = _errors(recs, est)
@@ -205,19 +220,24 @@ def _summary_row(label: str, recs: list[dict]) -> list:
              for r in ok]
     row.append(f"{sum(cover)}/{len(cover)}" if cover else "–")
     row.append(fmt(np.mean([r["drift_gls"]["scale_se_pct"] for r in ok]) if ok else None, 3))
+    if bound:
+        b = np.array([r["bound_se_pct"] for r in recs if "bound_se_pct" in r])
+        # an unbiased estimator with normal errors at the bound: E|e| = sqrt(2/pi) SE
+        row += [fmt(b.mean() if len(b) else None, 3),
+                fmt(np.sqrt(2 / np.pi) * b.mean() if len(b) else None, 3)]
     return row
 
 
-def _breakdown(recs: list[dict]) -> list[list]:
-    rows = [_summary_row("all", recs)]
+def _breakdown(recs: list[dict], bound: bool = False) -> list[list]:
+    rows = [_summary_row("all", recs, bound)]
     for fam in sorted({r["factors"]["family"] for r in recs}):
         rows.append(_summary_row(f"family {fam}",
-                                 [r for r in recs if r["factors"]["family"] == fam]))
+                                 [r for r in recs if r["factors"]["family"] == fam], bound))
     for key, edges in BINS.items():
         for lo, hi in zip(edges[:-1], edges[1:], strict=True):
             sub = [r for r in recs if lo <= r["factors"][key] < hi]
             if sub:
-                rows.append(_summary_row(f"{key} {lo}–{hi:g}", sub))
+                rows.append(_summary_row(f"{key} {lo}–{hi:g}", sub, bound))
     return rows
 
 
@@ -243,6 +263,7 @@ def section(data: dict) -> str:
     if len(data["records"]) > n_set:
         lines += [f"Scenes past the set's {n_set} are further draws from the same factor "
                   "distribution (seeds after the set's, never used for tuning).", ""]
+    bound = any("bound_se_pct" in r for r in recs)
     if data["mode"] in ("scale", "ar"):
         lines += [
             "Scale error = the estimator's metric scale against the scale that maps the same "
@@ -251,7 +272,11 @@ def section(data: dict) -> str:
             "as white noise + a random walk. Cover = scenes whose |error| ≤ 2 × the reported "
             "standard error.", "",
             table(["scenes", "n", "sim3 mean abs %", "sim3 max abs %", "drift_gls mean abs %",
-                   "drift_gls max abs %", "cover 2σ", "mean SE %"], _breakdown(recs))]
+                   "drift_gls max abs %", "cover 2σ", "mean SE %"]
+                  + (["bound SE %", "bound mean abs %"] if bound else []),
+                  _breakdown(recs, bound))]
+        if bound:
+            lines += ["", BOUND_NOTE]
     if data["mode"] == "scale":
         lines += [
             "", "<details><summary>Per scene</summary>", "",

@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vole_mvs.errors import ReconstructionError
-from vole_mvs.metric.drift import fit_scale_with_drift
+from vole_mvs.metric.drift import fit_scale_with_drift, scale_bound
 from vole_mvs.metric.sim3 import Sim3, robust_sim3
 
 RANSAC = 200  # the orbits below have few outliers; 200 draws find the consensus every time
@@ -68,6 +68,25 @@ def test_standard_error_covers_the_truth(drifting):
     assert np.mean(inside) >= 0.8
     # and it is not vacuous: a few tenths of a percent for 15 mm of walk around a 30 cm orbit
     assert np.median([f.scale_se_rel for f in fits]) < 0.01
+
+
+def test_the_fit_reaches_the_cramer_rao_bound(drifting):
+    """No unbiased estimator has a smaller SE than the bound; the GLS fit is at it."""
+    _, drift, fits, truths = drifting
+    n = 80
+    bounds = []
+    for seed, truth in zip(range(40), truths, strict=True):
+        src, _, _ = _capture(seed, walk_m=0.015)
+        bounds.append(scale_bound(truth.apply(src), np.arange(n), 0.004 / np.sqrt(3),
+                                  0.015 / np.sqrt(3 * (n - 1))))
+    bounds = np.array(bounds)
+    # 40 draws give the spread of e / bound to about ±11 % (1σ)
+    assert 0.75 < np.std(drift / bounds) < 1.3
+    # the fit's own SE, made with its estimated σ_n and σ_w, is the bound's
+    assert np.median([f.scale_se_rel for f in fits] / bounds) == pytest.approx(1, abs=0.2)
+    # and a walk is what limits it: without one the bound falls several-fold
+    world = truths[0].apply(_capture(0, walk_m=0.015)[0])
+    assert scale_bound(world, np.arange(n), 0.004 / np.sqrt(3), 0.0) < 0.35 * bounds[0]
 
 
 def test_noise_and_walk_levels_are_recovered(drifting):

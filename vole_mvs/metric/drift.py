@@ -197,6 +197,23 @@ def fit_scale_with_drift(src: np.ndarray, dst: np.ndarray, times: np.ndarray, *,
                     sigma_walk=sigma_n * float(np.sqrt(fit.ratio)))
 
 
+def scale_bound(centres: np.ndarray, times: np.ndarray, sigma_noise: float,
+                sigma_walk: float) -> float:
+    """Cramér–Rao bound of the scale from AR centres: the smallest relative standard error
+    any unbiased estimator can reach when the AR errors are white noise (σ_n per axis) plus
+    a random walk over `times` (σ_w per axis per unit), the SfM model being exact.
+
+    Any further error of the AR positions (a smooth one-way drift, outliers) or of the model
+    only lowers the information, so the bound stays a floor under it. It is the GLS
+    fit's own standard error at the true σ_n and σ_w.
+    """
+    centres = np.asarray(centres, float)
+    basis = _Basis.of(centres, centres, times)
+    ratio = (sigma_walk / sigma_noise) ** 2
+    info = _information(basis, Sim3(1.0, np.eye(3), np.zeros(3)), ratio)
+    return float(sigma_noise * np.sqrt(np.linalg.inv(info)[0, 0]))
+
+
 def fit_info(fit: DriftFit) -> dict:
     """The fit's figures for alignment.json / report.json."""
     return {"scale_estimator": "drift_gls",

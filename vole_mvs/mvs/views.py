@@ -15,7 +15,8 @@ class View:
     K: np.ndarray
     """3x3 pinhole matrix of `image` (undistorted, at the working resolution), in OpenCV's
     pixel convention: the centre of pixel (row r, column c) is at (c, r) — COLMAP's is at
-    (c + 0.5, r + 0.5), so a COLMAP principal point is 0.5 px larger."""
+    (c + 0.5, r + 0.5), so a COLMAP principal point is 0.5 px larger. Its last row is
+    (0, 0, 1)."""
     R: np.ndarray
     """3x3 world-to-camera rotation (COLMAP/OpenCV axes: x right, y down, z forward)."""
     t: np.ndarray
@@ -41,10 +42,15 @@ class View:
 
     def project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixel coordinates (N, 2) and depths (N,) of world points X (N, 3)."""
-        Xc = self.to_camera(X)
-        z = Xc[:, 2]
+        # One product with P (K's last row is (0, 0, 1), so the third coordinate is the
+        # depth): the hot loop of every per-view vote, half the time of camera coordinates
+        # followed by K.
+        P = self.P
+        h = X @ np.ascontiguousarray(P[:, :3].T)
+        h += P[:, 3]
+        z = h[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = (Xc[:, :2] / z[:, None]) @ self.K[:2, :2].T + self.K[:2, 2]
+            uv = h[:, :2] / z[:, None]
         return uv, z
 
     def viewing_direction(self) -> np.ndarray:
