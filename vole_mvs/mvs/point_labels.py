@@ -31,7 +31,9 @@ Pixel convention: pixel (row i, column j) covers ``j <= u < j + 1`` and
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from scipy import ndimage
@@ -105,14 +107,16 @@ def _masked_views(views: Sequence[View]) -> list[View]:
 
 
 def mask_vote_stats(
-    points: np.ndarray, views: Sequence[View], *, dilate_px: int = 0, edge_px: int = 0
+    points: np.ndarray, views: Sequence[View], *, dilate_px: int = 0, edge_px: int = 0,
+    threads: int = 2,
 ) -> MaskVotes:
     """Count, per point, the masked views that see it and how many put it inside each label.
 
     Views without a mask are skipped (they neither see nor vote). A mask whose size differs
     from ``(view.height, view.width)`` is sampled at the scaled pixel position (``dilate_px``
     and ``edge_px`` are in mask pixels). Masks are first grown by ``dilate_px``; then a point
-    on background within ``edge_px`` of label k counts in ``abstain`` for k.
+    on background within ``edge_px`` of label k counts in ``abstain`` for k. ``threads``
+    views are looked up at once (numpy releases the GIL); the counts do not depend on it.
     """
     X = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if dilate_px < 0 or edge_px < 0:
@@ -128,27 +132,34 @@ def mask_vote_stats(
     inside = np.zeros((n, labels.size), dtype=np.int32)
     abstain = np.zeros((n, labels.size), dtype=np.int32)
     finite = np.isfinite(X).all(axis=1)
-    for view in masked:
-        mask = _grown(np.asarray(view.mask), dilate_px)
-        near = _grown(mask, edge_px) if edge_px > 0 else None
-        mh, mw = mask.shape[:2]
-        uv, z = view.project(X)
-        # View.K puts pixel centres at integers: pixel c covers [c - 0.5, c + 0.5).
-        u = (uv[:, 0] + 0.5) * (mw / view.width)
-        v = (uv[:, 1] + 0.5) * (mh / view.height)
-        ok = finite & (z > 0) & (u >= 0) & (u < mw) & (v >= 0) & (v < mh)
-        idx = np.flatnonzero(ok)
-        seen[idx] += 1
-        row, col = v[idx].astype(np.int64), u[idx].astype(np.int64)
-        lab = mask[row, col].astype(np.int64)
-        hit = lab > 0
-        # Each point appears once per view, so plain fancy-index += is exact here.
-        inside[idx[hit], lut[lab[hit]]] += 1
-        if near is not None:
-            nl = near[row, col].astype(np.int64)
-            edge = ~hit & (nl > 0)
-            abstain[idx[edge], lut[nl[edge]]] += 1
+    look = partial(_view_votes, X=X, finite=finite, dilate_px=dilate_px, edge_px=edge_px)
+    with ThreadPoolExecutor(max(1, threads)) as ex:
+        for idx, lab, near in ex.map(look, masked):
+            seen[idx] += 1
+            hit = lab > 0
+            # Each point appears once per view, so plain fancy-index += is exact here.
+            inside[idx[hit], lut[lab[hit]]] += 1
+            if near is not None:
+                edge = ~hit & (near > 0)
+                abstain[idx[edge], lut[near[edge]]] += 1
     return MaskVotes(labels=labels, seen=seen, inside=inside, abstain=abstain)
+
+
+def _view_votes(view: View, *, X: np.ndarray, finite: np.ndarray, dilate_px: int,
+                edge_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The points one view sees, the label under each and the label within edge_px of it."""
+    mask = _grown(np.asarray(view.mask), dilate_px)
+    near = _grown(mask, edge_px) if edge_px > 0 else None
+    mh, mw = mask.shape[:2]
+    uv, z = view.project(X)
+    # View.K puts pixel centres at integers: pixel c covers [c - 0.5, c + 0.5).
+    u = (uv[:, 0] + 0.5) * (mw / view.width)
+    v = (uv[:, 1] + 0.5) * (mh / view.height)
+    ok = finite & (z > 0) & (u >= 0) & (u < mw) & (v >= 0) & (v < mh)
+    idx = np.flatnonzero(ok)
+    row, col = v[idx].astype(np.int64), u[idx].astype(np.int64)
+    lab = mask[row, col].astype(np.int64)
+    return idx, lab, None if near is None else near[row, col].astype(np.int64)
 
 
 def labels_from_votes(
