@@ -41,6 +41,11 @@ class SfmConf:
     that the mapper finds a pair wide enough to start from (its init_min_tri_angle is 16°)."""
     sequential_overlap: int = 10
     """sequential matcher: how many following frames each frame is matched with."""
+    retrieval_neighbors: int = 0
+    """Each frame is also matched with this many frames most like it by a vocabulary tree
+    built from the capture's own features (colmap vocab_tree_builder and _retriever), on top
+    of the matcher's pairs; 0: no retrieval. It finds overlap the AR poses or the frame
+    order do not show (a loop closed after drift, a second pass) at n·k pairs."""
     max_num_matches: int = 32768
     """SIFT matches per pair before geometric verification."""
     verify_max_trials: int = 500
@@ -71,6 +76,20 @@ class SfmConf:
     final_ba_tolerance: float | None = 1e-6
     """fast_ba: after mapping, one global bundle adjustment run until the cost changes by less
     than this fraction (Ceres' default); None: the mapper's model as it is."""
+    init_min_num_inliers: int | None = None
+    """Mapper: fewest verified matches of the pair a model starts from (None: COLMAP's 100).
+    COLMAP halves it itself, but only when no model at all could be started."""
+    init_min_tri_angle: float | None = None
+    """Mapper: smallest angle (degrees) at which the starting pair's points meet (None:
+    COLMAP's 16); COLMAP halves it after init_min_num_inliers, again only without a model."""
+    abs_pose_min_num_inliers: int | None = None
+    """Mapper: fewest 2D-3D inliers for an image to be registered (None: COLMAP's 30)."""
+    abs_pose_min_inlier_ratio: float | None = None
+    """Mapper: smallest share of an image's 2D-3D matches that must be inliers for it to be
+    registered (None: COLMAP's 0.25)."""
+    min_num_matches: int | None = None
+    """Mapper: fewest verified matches for a pair to enter the mapper's view graph (None:
+    COLMAP's 15)."""
     max_num_models: int = 2
     """Models the mapper may keep (it drops those under 10 images and starts again)."""
     num_threads: int = -1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -14,6 +15,7 @@ from PIL import Image
 from ..errors import ReconstructionError, ToolError
 from ..geometry import view_angles
 from ..scene.model import Scene
+from . import vocab_tree
 from .binary import run_colmap
 from .conf import SfmConf
 from .database import DbCamera, DbImage, create_database, database_stats, read_image_ids
@@ -184,9 +186,25 @@ def frame_pairs(scene: Scene, conf: SfmConf) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i + 1, n)]
 
 
+def retrieval_pairs(db: Path, images: ImageSet, conf: SfmConf, work: Path,
+                    log: Path) -> list[tuple[int, int]]:
+    """Frame pairs by vocabulary-tree retrieval (the tree is built into `work`); none when
+    retrieval is off or every pair is matched anyway."""
+    if conf.retrieval_neighbors <= 0 or conf.matcher == "exhaustive":
+        return []
+    tree = work / "vocab_tree.bin"
+    shape = vocab_tree.build_tree(db, tree, log.with_name(log.stem + "_vocab_tree.log"))
+    index = {iid: images.names.index(name) for name, iid in read_image_ids(db).items()}
+    found = vocab_tree.retrieve_pairs(db, tree, conf.retrieval_neighbors,
+                                      log.with_name(log.stem + "_retrieval.log"))
+    pairs = sorted((min(index[a], index[b]), max(index[a], index[b])) for a, b in found)
+    (work / "retrieval.json").write_text(json.dumps({**shape, "pairs": pairs}) + "\n")
+    return pairs
+
+
 def _colmap_matcher(kind: str, conf: SfmConf, pairs_path: Path, log: Path,
                     common: dict) -> None:
-    if kind == "ar_pairs":
+    if kind in ("ar_pairs", "listed"):
         run_colmap("matches_importer", {**common, "match_list_path": pairs_path,
                                         "match_type": "pairs"}, log)
     elif kind == "sequential":
@@ -199,21 +217,27 @@ def _colmap_matcher(kind: str, conf: SfmConf, pairs_path: Path, log: Path,
 
 def match_features(db: Path, images: ImageSet, scene: Scene, conf: SfmConf, work: Path,
                    log: Path) -> dict[str, float]:
-    """Match and verify the frame pairs; seconds of each step."""
+    """Match and verify the frame pairs; seconds of each step. Retrieved pairs are added
+    to the matcher's own (`work`/retrieval.json lists them with the tree's shape)."""
     common = {"database_path": db, "SiftMatching.use_gpu": 0,
               "SiftMatching.num_threads": conf.num_threads,
               "SiftMatching.max_num_matches": conf.max_num_matches,
               "SiftMatching.max_num_trials": conf.verify_max_trials}
-    pairs = frame_pairs(scene, conf)
-    pairs_path = work / "pairs.txt"
-    pairs_path.write_text("".join(f"{images.names[i]} {images.names[j]}\n" for i, j in pairs))
-    if conf.match_backend == "colmap":
-        t0 = time.perf_counter()
-        _colmap_matcher(matcher_kind(scene, conf), conf, pairs_path, log, common)
-        return {"match": round(time.perf_counter() - t0, 2)}
-    if conf.match_backend != "numpy":
+    if conf.match_backend not in ("colmap", "numpy"):
         raise ValueError(f"unknown match backend {conf.match_backend}")
     t0 = time.perf_counter()
+    own = frame_pairs(scene, conf)
+    found = retrieval_pairs(db, images, conf, work, log)
+    pairs = sorted(set(own) | set(found))
+    out = {"retrieve": round(time.perf_counter() - t0, 2)} if found else {}
+    pairs_path = work / "pairs.txt"
+    pairs_path.write_text("".join(f"{images.names[i]} {images.names[j]}\n" for i, j in pairs))
+    t0 = time.perf_counter()
+    if conf.match_backend == "colmap":
+        # retrieved pairs beyond the matcher's own: COLMAP matches the listed pairs
+        kind = "listed" if len(pairs) > len(own) else matcher_kind(scene, conf)
+        _colmap_matcher(kind, conf, pairs_path, log, common)
+        return {**out, "match": round(time.perf_counter() - t0, 2)}
     ids = read_image_ids(db)
     match_pairs(db, [(ids[images.names[i]], ids[images.names[j]]) for i, j in pairs],
                 max_num_matches=conf.max_num_matches)
@@ -223,7 +247,7 @@ def match_features(db: Path, images: ImageSet, scene: Scene, conf: SfmConf, work
         common["SiftMatching.num_threads"] = conf.verify_threads
     run_colmap("matches_importer", {**common, "match_list_path": pairs_path,
                                     "match_type": "pairs"}, log)
-    return {"match": round(t1 - t0, 2), "verify": round(time.perf_counter() - t1, 2)}
+    return {**out, "match": round(t1 - t0, 2), "verify": round(time.perf_counter() - t1, 2)}
 
 
 def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -> Path:
@@ -241,6 +265,12 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
         "Mapper.multiple_models": 1,
         "Mapper.max_num_models": conf.max_num_models,
         "Mapper.extract_colors": 1,
+        # None (the default) leaves COLMAP's own value: run_colmap drops the option
+        "Mapper.init_min_num_inliers": conf.init_min_num_inliers,
+        "Mapper.init_min_tri_angle": conf.init_min_tri_angle,
+        "Mapper.abs_pose_min_num_inliers": conf.abs_pose_min_num_inliers,
+        "Mapper.abs_pose_min_inlier_ratio": conf.abs_pose_min_inlier_ratio,
+        "Mapper.min_num_matches": conf.min_num_matches,
     }
     if conf.fast_ba:
         opts.update({"Mapper.ba_global_images_ratio": conf.ba_global_ratio,
@@ -262,8 +292,16 @@ def map_model(db: Path, images: ImageSet, conf: SfmConf, out: Path, log: Path) -
         # the first, so that the caller can say how many images could be registered.
         shutil.rmtree(out)
         out.mkdir()
-        run_colmap("mapper", {**opts, "Mapper.multiple_models": 0},
-                   log.with_name(log.stem + "_single_model.log"))
+        single = log.with_name(log.stem + "_single_model.log")
+        try:
+            run_colmap("mapper", {**opts, "Mapper.multiple_models": 0}, single)
+        except ToolError as e2:
+            if "failed to create sparse model" not in e2.tail:
+                raise
+            # no pair could start a model: the capture's doing, which other settings may mend
+            raise ReconstructionError("COLMAP's mapper found no image pair to start a model "
+                                      "from", path=single,
+                                      fix="the frames need more overlap and texture") from None
     return largest_model(out)
 
 
