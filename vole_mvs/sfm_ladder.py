@@ -39,15 +39,16 @@ class Rung:
 
 
 EXHAUSTIVE_MAX_FRAMES = 100
-"""Largest capture matched exhaustively: n(n-1)/2 pairs, 4950 at 100 frames, against about
-n·20 on the retrieval rung before it."""
+"""Largest capture matched exhaustively: its n(n-1)/2 pairs are 4950 at 100 frames, five
+times the 10·n that retrieval adds there, and 45k at 300 frames."""
 
 RELAXED = {"init_min_num_inliers": 50, "init_min_tri_angle": 8.0,
            "abs_pose_min_num_inliers": 15, "abs_pose_min_inlier_ratio": 0.15,
            "min_num_matches": 10}
 """The relaxed initialisation: COLMAP's own two relaxations (inliers and angle of the
-starting pair halved) at once, and lower bars for registering an image and for a pair to
-count (COLMAP: 30 inliers, 25 % of them, 15 matches)."""
+starting pair halved) at once, which COLMAP tries only where no model starts at all, and
+lower bars for registering an image (15 inliers, 15 % of its matches; COLMAP: 30, 25 %)
+and for a pair to count (10 matches; COLMAP: 15)."""
 
 RUNGS = (
     Rung("preset", {}),

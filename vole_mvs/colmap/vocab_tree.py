@@ -23,15 +23,15 @@ that fall to it, and with one or two each the words are noise. The builder abort
 asked for more words than there are descriptors."""
 
 BRANCHING = 32
-"""Children per node of the tree (COLMAP: 256). With 256 a capture of 20k descriptors got
-256 words whatever was asked, as each first-level word had too few descriptors to split;
-32 gives up to `MAX_WORDS` in two levels."""
+"""Children per node of the tree (COLMAP: 256). With 256 a capture of some 20k descriptors
+got 256 words whatever was asked, as each first-level word had too few descriptors to
+split again; k-means time also grows with the branching."""
 
-MAX_WORDS = BRANCHING**2
-"""Most visual words. FLANN's clustering grew steeply beyond two full levels: on 21k
-descriptors 1000 words took 5 s, 2100 words a minute, whatever the branching. A capture
-of a few hundred frames is told apart with this many (COLMAP's 32k-word tree is for up to
-ten thousand images)."""
+MAX_WORDS = 1000
+"""Most visual words: within the BRANCHING² that two levels hold. Asking for all of them
+or more made FLANN's clustering about ten times slower (a minute for a capture of 20k
+descriptors, at any branching from 16 to 100). A capture of a few hundred frames is told
+apart with this many (COLMAP's 32k-word tree is for up to ten thousand images)."""
 
 MAX_DESCRIPTORS = 50_000
 """The tree is built from the descriptors of a random subset of the images of at most
