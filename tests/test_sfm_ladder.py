@@ -27,14 +27,20 @@ from vole_mvs.workspace import Workspace
 # 320x240 is below the smallest capture the default preset registers fully (conftest): the
 # preset registers 9 of its 16 frames
 SMALL = dict(shapes=("donut",), frames=16, width=320, height=240, seed=2)
+# 10 frames 36° apart at 240x180: the rungs up to more pair partners register 2–5 of them
+SPARSE = dict(shapes=("donut",), frames=10, width=240, height=180, seed=2)
+
+
+def _render(tmp_path_factory, name: str, spec: dict):
+    from tools.render_scene import CaptureSpec, render_capture
+
+    base = tmp_path_factory.mktemp(name)
+    return load_scene(render_capture(CaptureSpec(layout="native", **spec), base))
 
 
 @pytest.fixture(scope="module")
 def small_scene(tmp_path_factory):
-    from tools.render_scene import CaptureSpec, render_capture
-
-    base = tmp_path_factory.mktemp("small")
-    return load_scene(render_capture(CaptureSpec(layout="native", **SMALL), base))
+    return _render(tmp_path_factory, "small", SMALL)
 
 
 def _workspace(path) -> Workspace:
@@ -81,17 +87,22 @@ def test_retriever_output_is_read_by_image_id():
     assert parse_retrieval(text, {"a, b.jpg": 1, "c [1/2].jpg": 2}) == {1: [1, 2], 2: [1]}
 
 
-def test_weak_registration_escalates(small_scene, tmp_path):
+def test_weak_registration_escalates(tmp_path_factory, tmp_path):
+    scene = _render(tmp_path_factory, "sparse", SPARSE)
     ws = _workspace(tmp_path / "out")
-    out, conf, record = run_ladder(sfm.main, small_scene, ws, SFM_PRESETS["default"],
+    out, conf, record = run_ladder(sfm.main, scene, ws, SFM_PRESETS["default"],
                                    preset="default")
     tried = record["tried"]
-    assert tried[0]["rung"] == "preset" and tried[0]["registered"] < MIN_SHARE * 16
-    assert "why" in tried[0] and len(tried) > 1
-    assert record["rung"] != "preset" and record["registered"] > tried[0]["registered"]
+    n = len(scene.frames)
+    assert tried[0]["rung"] == "preset" and tried[0]["registered"] < MIN_SHARE * n
+    # a rung whose stage gave up (too few images) is recorded and the ladder goes on
+    assert all("why" in t for t in tried[:-1]) and "why" not in tried[-1]
+    assert record["rung"] == tried[-1]["rung"] == "vocabulary-tree retrieval"
+    assert record["registered"] >= MIN_SHARE * n
     assert out.info["images_registered"] == record["registered"]
     assert out.info["conf"] == json.loads(json.dumps(asdict(conf)))
-    assert len(list(ws.root.glob("sfm-*"))) == len(tried)  # one stage folder per rung
+    # the rungs that gave up leave their stage unfinished
+    assert [p for p in ws.root.glob("sfm-*") if ws.is_done(p)] == [out.folder]
 
 
 def test_retrieval_adds_verified_pairs_beyond_the_ar_pairs(small_scene, tmp_path):
