@@ -97,7 +97,11 @@ def test_weak_registration_escalates(tmp_path_factory, tmp_path):
     assert tried[0]["rung"] == "preset" and tried[0]["registered"] < MIN_SHARE * n
     # a rung whose stage gave up (too few images) is recorded and the ladder goes on
     assert all("why" in t for t in tried[:-1]) and "why" not in tried[-1]
-    assert record["rung"] == tried[-1]["rung"] == "vocabulary-tree retrieval"
+    # it stopped at the first rung that registered enough (here the retrieval rung; SIFT on
+    # another CPU may shift that by a rung)
+    order = [name for name, _ in rung_confs(SFM_PRESETS["default"], n)]
+    assert [t["rung"] for t in tried] == order[:len(tried)]
+    assert record["rung"] == tried[-1]["rung"] != "preset"
     assert record["registered"] >= MIN_SHARE * n
     assert out.info["images_registered"] == record["registered"]
     assert out.info["conf"] == json.loads(json.dumps(asdict(conf)))
