@@ -6,13 +6,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from vole_mvs.colmap.model import SparseModel
 from vole_mvs.errors import ReconstructionError
 from vole_mvs.geometry import UP, axes_convergence
+from vole_mvs.mvs.automask.cluster import cluster_footprints
+from vole_mvs.mvs.automask.dish import Dish, find_dish
 from vole_mvs.mvs.automask.settings import AutoMaskSettings
 from vole_mvs.mvs.floor import seen_floor
 from vole_mvs.mvs.support import Plane, fit_support_plane
@@ -34,32 +33,17 @@ def _horizontal(d: np.ndarray, n: np.ndarray) -> np.ndarray:
     return d - np.outer(d @ n, n)
 
 
-def _components(pts2: np.ndarray, eps: float, min_pts: int) -> np.ndarray:
-    """DBSCAN-like labels (−1 = noise) of points by neighbourhoods of radius `eps`."""
-    tree = cKDTree(pts2)
-    pairs = tree.query_pairs(eps, output_type="ndarray")
-    n = len(pts2)
-    deg = np.bincount(pairs.ravel(), minlength=n) + 1
-    core = deg >= min(min_pts, 4)
-    # core points link to each other; border points join a neighbouring core's cluster
-    cc = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
-    g = coo_matrix((np.ones(len(cc)), (cc[:, 0], cc[:, 1])), shape=(n, n))
-    _, comp = connected_components(g, directed=False)
-    labels = np.where(core, comp, -1)
-    for a, b in ((0, 1), (1, 0)):
-        sel = ~core[pairs[:, a]] & core[pairs[:, b]]
-        labels[pairs[sel, a]] = comp[pairs[sel, b]]
-    return labels
-
-
 @dataclass
 class Items:
     plane: Plane
+    """The surface the food stands on: the table, or a dish's floor."""
     target: np.ndarray
     points: list[np.ndarray]
     """Per item, indices into model.points."""
     table: np.ndarray
-    """Indices of table points near the food."""
+    """Indices of table points near the food (and of the dish's, on a dish)."""
+    dish: Dish | None = None
+    """The dish the food stands on, if any: `plane` is then its floor."""
 
 
 def find_items(model: SparseModel, views: list[View], s: AutoMaskSettings) -> Items:
@@ -95,11 +79,15 @@ def find_items(model: SparseModel, views: list[View], s: AutoMaskSettings) -> It
         raise ReconstructionError(
             f"found only {len(cand)} sparse points standing on the table near the centre of "
             "the orbit: no food to mask", fix=fix)
-    foot = plane.project(P[cand]) @ plane.basis().T
-    # few points on an item (small or smooth) lie far apart: let the radius follow them
-    nn = cKDTree(foot).query(foot, k=min(4, len(foot)))[0][:, -1]
-    eps = float(np.clip(3.0 * np.median(nn), s.cluster_eps_m, s.cluster_eps_max_m))
-    lab = _components(foot, eps, s.min_cluster_points)
+    dish = find_dish(P, cand, plane, cams, target, hmin, s) if s.dish else None
+    table_near = _table_near(P, ok, h, rad, radius, plane, hmin)
+    if dish is not None:
+        # the food stands on the dish's floor; the dish around it is background
+        plane, cand = dish.floor, dish.food
+        h = plane.signed_distance(P)
+        hmin = max(s.min_height_m, 4.0 * plane.rms)
+        table_near = np.union1d(table_near, dish.dish)
+    lab = cluster_footprints(plane.project(P[cand]) @ plane.basis().T, s)
     ids, counts = np.unique(lab[lab >= 0], return_counts=True)
     if len(ids) == 0:
         raise ReconstructionError("the sparse points above the table form no cluster", fix=fix)
@@ -111,6 +99,9 @@ def find_items(model: SparseModel, views: list[View], s: AutoMaskSettings) -> It
         big = counts == counts.max()
     ids, counts = ids[big], counts[big]
     items = sorted((cand[lab == i] for i in ids), key=lambda idx: float(np.median(rad[idx])))
+    return Items(plane, target, items, table_near, dish)
+
+
+def _table_near(P, ok, h, rad, radius, plane: Plane, hmin: float) -> np.ndarray:
     on_table = max(hmin, 3 * plane.threshold) if np.isfinite(plane.threshold) else hmin
-    table_near = np.flatnonzero(ok & (np.abs(h) < on_table) & (rad < 1.5 * radius))
-    return Items(plane, target, items, table_near)
+    return np.flatnonzero(ok & (np.abs(h) < on_table) & (rad < 1.5 * radius))

@@ -34,6 +34,20 @@ class AutoMaskSettings:
     search_radius_frac: float = 0.8
     """Food lies within this fraction of the cameras' horizontal distance to the point their
     axes converge on."""
+    dish: bool = True
+    """Look for a dish under the food (see `vole_mvs.mvs.automask.dish`); the food is then
+    what stands on its floor, and the dish is background."""
+    dish_planes: int = 3
+    """Level planes among the standing points tried as the dish's floor, most populated
+    first."""
+    dish_max_tilt_deg: float = 5.0
+    """A dish's floor is level with the table to within this."""
+    dish_reach_m: float = 0.03
+    """The floor is seen beyond the food, clear of it (by `vole_mvs.mvs.contact.RING_M`) and
+    within this of it: a floor reaches the food standing on it, a level ring at a rim's
+    height does not..."""
+    dish_min_sectors: int = 6
+    """...in at least this many of 8 directions about the food."""
     grabcut_max_side: int = 200
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
     grabcut_iterations: int = 5
