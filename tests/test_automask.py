@@ -182,3 +182,62 @@ def test_masks_are_written_for_inspection(tmp_path):
     back = read_label_pngs(tmp_path, names, 2, [(v.height, v.width) for v in views])
     for a, v in zip(back, views, strict=True):
         assert np.array_equal(a, v.mask)
+
+
+def _model(P: np.ndarray) -> SparseModel:
+    n = len(P)
+    return SparseModel({}, {}, P, np.zeros((n, 3), np.uint8), np.zeros(n),
+                       [np.arange(3)] * n, ["a", "b", "c"])
+
+
+def _ring(rng, n, r0, r1, height):
+    """n points on an annulus r0..r1 about the y axis, at heights height(r) (+0.3 mm noise)."""
+    r = np.sqrt(rng.uniform(r0 ** 2, r1 ** 2, n))
+    a = rng.uniform(0, 2 * np.pi, n)
+    return np.c_[r * np.cos(a), height(r) + rng.normal(0, 3e-4, n), r * np.sin(a)]
+
+
+def _dish_cloud(rng, food_centre=(0.0, 0.0), floor=0.008):
+    """Table, a dish (level floor `floor` above it out to 55 mm, a rim rising to 22 mm at
+    80 mm) and a ball of food on the floor; the food's point indices."""
+    table = _ring(rng, 3000, 0.085, 0.25, lambda r: 0 * r)
+    dish_floor = _ring(rng, 500, 0.0, 0.055, lambda r: floor + 0 * r)
+    rim = _ring(rng, 400, 0.055, 0.08,
+                lambda r: floor + (0.022 - floor) * ((r - 0.055) / 0.025) ** 2)
+    d = rng.normal(size=(500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    food = np.array([food_centre[0], floor + 0.022, food_centre[1]]) + 0.025 * d
+    food = food[food[:, 1] > floor + 0.002]
+    # the floor under the food is hidden by it
+    under = np.hypot(dish_floor[:, 0] - food_centre[0], dish_floor[:, 2] - food_centre[1]) < 0.026
+    P = np.vstack([table, dish_floor[~under], rim, food])
+    return _model(P), np.arange(len(P) - len(food), len(P))
+
+
+@pytest.mark.parametrize("centre", [(0.0, 0.0), (0.012, -0.008)])
+def test_food_on_a_dish_stands_on_its_floor(centre):
+    model, food = _dish_cloud(np.random.default_rng(3), centre)
+    found = find_items(model, _orbit(), automask.AutoMaskSettings())
+    assert found.dish is not None
+    assert found.dish.rise_m == pytest.approx(0.008, abs=1e-3)
+    assert found.plane.signed_distance(np.zeros(3)) == pytest.approx(-0.008, abs=1e-3)
+    (item,) = found.points  # the rim is no item
+    assert set(item) <= set(food) and len(item) > 0.8 * len(food)
+    # the dish is background: its floor and rim seed the table's side
+    assert len(np.intersect1d(found.table, food)) < 0.1 * len(food)
+
+
+@pytest.mark.parametrize("shape", ["ball", "cookie"])
+def test_no_dish_under_food_on_the_table(shape):
+    rng = np.random.default_rng(4)
+    if shape == "ball":  # a level slice through a ball is no floor: it lies on its outline
+        model = _cloud([((0.0, 0.03, 0.0), 0.035)], rng)
+    else:  # a flat top is no floor: nothing stands on it
+        top = _ring(rng, 600, 0.0, 0.04, lambda r: 0.015 + 0 * r)
+        side = _ring(rng, 300, 0.0399, 0.04, lambda r: 0 * r)
+        side[:, 1] = rng.uniform(0.004, 0.015, len(side))
+        table = _ring(rng, 3000, 0.045, 0.25, lambda r: 0 * r)
+        model = _model(np.vstack([table, top, side]))
+    found = find_items(model, _orbit(), automask.AutoMaskSettings())
+    assert found.dish is None and len(found.points) == 1
+    assert abs(found.plane.offset) < 1e-3

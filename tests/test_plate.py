@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
@@ -75,6 +76,46 @@ def test_food_on_a_plate_volume(plate_run):
     hull = report["alternatives"]["1"]["hull_ml"] / truth - 1
     assert -0.02 < hull < 0.5 * slab, (hull, slab)
     assert all(it["watertight"] for it in report["items"])
+
+
+# The plate capture again, without its masks: 24 frames (at 16 the sparse points see too
+# little of the plate's floor to find it), in-process so that the worktree's code runs.
+MASKLESS = dict(shapes=("apple",), seed=21, food_texture="gravel", table_texture="brick",
+                plate=True, plate_floor_mm=10.0, frames=24, width=400, height=300,
+                layout="transforms")
+MASK_IOU_MEAN, MASK_IOU_MIN = 0.9, 0.8
+"""Generated masks against the true ones (which leave the plate out). Measured: mean 0.989,
+min 0.980; masks that take the plate in (the dish not found) score 0.33 and 0.32."""
+MASKLESS_VOLUME_TOLERANCE = 0.08
+"""As for the automatic masks on a bare table (tests/test_automask.py). Measured: -1.7 %;
+with the plate taken for food +104 %."""
+
+
+@pytest.fixture(scope="module")
+def maskless_plate_run(tmp_path_factory):
+    from tools.strip_masks import strip_masks
+    from vole_mvs.config import build_conf
+    from vole_mvs.pipeline import run
+
+    base = tmp_path_factory.mktemp("plate-maskless")
+    scene = render_capture(CaptureSpec(**MASKLESS), base / "render")
+    out = base / "out"
+    report = run(strip_masks(scene, base / "bare"), out, build_conf("default"), quiet=True)
+    return scene, out, report
+
+
+def test_automatic_masks_leave_the_plate_out(maskless_plate_run):
+    scene, out, report = maskless_plate_run
+    assert report["mask_source"] == "generated" and report["mask_info"]["items"] == 1
+    (folder,) = out.glob("masks-generated-*")
+    ious = []
+    for p in sorted(folder.glob("*.png")):
+        a = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0
+        b = cv2.imread(str(scene / "masks" / p.name), cv2.IMREAD_GRAYSCALE) > 127
+        ious.append((a & b).sum() / (a | b).sum())
+    assert len(ious) == MASKLESS["frames"]
+    assert np.mean(ious) >= MASK_IOU_MEAN and min(ious) >= MASK_IOU_MIN, ious
+    assert abs(report["volume_ml"] / report["gt_volume_ml"] - 1) < MASKLESS_VOLUME_TOLERANCE
 
 
 def test_no_table_closes_what_is_seen_and_warns(tmp_path):
