@@ -46,7 +46,7 @@ class AutoMaskSettings:
     """The floor is seen beyond the food, clear of it (by `vole_mvs.mvs.contact.RING_M`) and
     within this of it: a floor reaches the food standing on it, a level ring at a rim's
     height does not..."""
-    dish_min_sectors: int = 6
+    dish_min_sectors: int = 5
     """...in at least this many of 8 directions about the food."""
     grabcut_max_side: int = 200
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
