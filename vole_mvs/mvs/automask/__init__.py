@@ -8,6 +8,10 @@ knows, in metric world coordinates with +y up:
    is fitted to the sparse points; the food is the points standing 4 mm to 25 cm above it near
    the convergence point, split into items by clustering their footprints on the table
    (several clusters well apart = several items, labels 1..k, nearest the centre first).
+   Food served on a dish stands on the dish's floor, a level plane above the table seen
+   around the food (module `dish`): the food is then what stands on the floor, everything
+   below refers to the floor instead of the table, and the dish's points (floor, wall,
+   rim) are background seeds.
 2. Per view and item, GrabCut on a crop shrunk to <= 200 px, started from: the convex hull of
    the item's points and their footprints (probably food); the points this view itself
    observed (their track names it: food, or table, surely visible there); a plane sweep over
@@ -26,9 +30,10 @@ knows, in metric world coordinates with +y up:
    what the hull, dense and point-masking stages downstream need, and they do not keep the
    outward half-pixel a tolerant hull of colour segmentations has (+2 % of volume).
 
-Modules: `items` (step 1), `grabcut` (2), `evidence` (the plane sweeps of 2 and 3),
-`generate` (the rounds, 3 and 4); triangle rasterising is `vole_mvs.mvs.raster`. Nothing
-here knows the workspace: the masks stage (`vole_mvs.stages.masks`) keeps the masks.
+Modules: `items` (step 1; its clusters in `cluster`, the dish in `dish`), `grabcut` (2),
+`evidence` (the plane sweeps of 2 and 3), `generate` (the rounds, 3 and 4); triangle
+rasterising is `vole_mvs.mvs.raster`. Nothing here knows the workspace: the masks stage
+(`vole_mvs.stages.masks`) keeps the masks.
 """
 
 from vole_mvs.mvs.automask.generate import generate_masks

@@ -1,20 +1,21 @@
 """A dish under the food, from the sparse points standing on the table: its floor, the food
 standing on the floor, and the dish's own points (floor, wall, rim), which are no food.
 
-Food served on a dish stands on the dish's floor, a flat surface level with the table and
-some millimetres above it, which a rim or wall surrounds. Seen from the table, everything
-the dish holds up is "above the table": floor, rim and food would all be taken for one item.
-The floor is told from the food by three things a dish has and a food's own surface has not:
+Food served on a dish stands on the dish's floor, a flat surface level with the table some
+millimetres above it, which a wall or rim surrounds. Seen from the table, everything the
+dish holds up stands "on the table": floor, rim and food would be taken for one item. A
+level plane among the standing points is the dish's floor when
 
-- it is flat and level: a plane parallel to the table holds many of the standing points;
-- food stands on it: points rise clearly above it inside its outline (a flat-topped food,
-  a cookie, has nothing standing on its top);
-- it is seen around the food: a good share of its points lie well clear of the food's
-  footprint, in most directions about it (a horizontal slice through a curved food, its
-  equator, holds points only along the food's own outline).
+- food stands on it: a cluster of points rises clearly above it near the orbit's centre
+  (a flat-topped food, a cookie, has nothing standing on its top);
+- it is seen beyond that food, clear of the food's footprint but reaching it, in most
+  directions about it (a level slice through a curved food, its equator, lies along the
+  food's own outline; a bowl's floor lies inside its wall; a level ring at a rim's height
+  lies far from the food).
 
-The food is then what stands on the floor inside the floor's outline; the rim and the wall
-lie outside it.
+The lowest such plane is the floor (a higher one is a step of the rim). The clusters
+standing on it all around the food, or beyond the floor seen in their direction, are the
+dish's wall; the others are food.
 """
 
 from __future__ import annotations

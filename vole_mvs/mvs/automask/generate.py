@@ -213,6 +213,8 @@ def _info(c: _Context, ious: list[float], rounds: int, hulls: list[HullResult]) 
             "points_per_item": [int(len(i)) for i in c.found.points],
             "table_points": int(len(c.found.table)),
             "plane_rms_mm": None if not np.isfinite(plane.rms) else round(plane.rms * 1000, 3),
+            "dish_floor_mm": None if c.found.dish is None else round(
+                c.found.dish.rise_m * 1000, 1),
             "grabcut_hull_iou": [round(x, 4) for x in ious],
             "mean_iou": round(float(np.mean(ious)), 4), "rounds": rounds,
             "hull_ml": [round(h.volume_ml, 3) for h in hulls]}
