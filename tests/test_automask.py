@@ -227,17 +227,26 @@ def test_food_on_a_dish_stands_on_its_floor(centre):
     assert len(np.intersect1d(found.table, food)) < 0.1 * len(food)
 
 
-@pytest.mark.parametrize("shape", ["ball", "cookie"])
+def _side(rng, n, r, lo, hi):
+    """n points on a vertical cylinder of radius r between heights lo and hi."""
+    side = _ring(rng, n, r - 1e-4, r, lambda r: 0 * r)
+    side[:, 1] = rng.uniform(lo, hi, n)
+    return side
+
+
+@pytest.mark.parametrize("shape", ["ball", "cookie", "bowl"])
 def test_no_dish_under_food_on_the_table(shape):
     rng = np.random.default_rng(4)
+    table = _ring(rng, 3000, 0.055, 0.25, lambda r: 0 * r)
     if shape == "ball":  # a level slice through a ball is no floor: it lies on its outline
         model = _cloud([((0.0, 0.03, 0.0), 0.035)], rng)
-    else:  # a flat top is no floor: nothing stands on it
+    elif shape == "cookie":  # a flat top is no floor: nothing stands on it
         top = _ring(rng, 600, 0.0, 0.04, lambda r: 0.015 + 0 * r)
-        side = _ring(rng, 300, 0.0399, 0.04, lambda r: 0 * r)
-        side[:, 1] = rng.uniform(0.004, 0.015, len(side))
-        table = _ring(rng, 3000, 0.045, 0.25, lambda r: 0 * r)
-        model = _model(np.vstack([table, top, side]))
+        model = _model(np.vstack([table, top, _side(rng, 300, 0.04, 0.004, 0.015)]))
+    else:  # a bowl's floor lies inside its wall: the food stands on the table
+        floor = _ring(rng, 400, 0.0, 0.03, lambda r: 0.01 + 0 * r)
+        wall = _ring(rng, 500, 0.03, 0.05, lambda r: 0.01 + 0.03 * ((r - 0.03) / 0.02) ** 2)
+        model = _model(np.vstack([table, floor, wall, _side(rng, 300, 0.05, 0.004, 0.04)]))
     found = find_items(model, _orbit(), automask.AutoMaskSettings())
     assert found.dish is None and len(found.points) == 1
     assert abs(found.plane.offset) < 1e-3
