@@ -3,7 +3,8 @@
 Tiny rendered captures (16 frames 400x300, as tests/conftest.py) reconstructed by the real
 colmap. On a plate the food must be closed on the plate's floor, not on the table under the
 plate; with no table (a dark room) the run closes the food at its lowest seen points and
-says so in a warning instead of failing.
+says so in a warning instead of failing. Without masks, the automatic masks must hold the
+food only, not the plate under it.
 """
 
 from __future__ import annotations
