@@ -12,8 +12,8 @@ level plane among the standing points is the dish's floor when
   directions about it (a level slice through a curved food, its equator, lies along the
   food's own outline; a bowl's floor lies inside its wall; a level ring at a rim's height
   lies far from the food);
-- most of its points lie there, not far off (the table's stray points a few millimetres
-  above it are level too, and scattered everywhere).
+- it holds a fair number of points there (the table's stray points a few millimetres
+  above it are level too, but few and scattered everywhere).
 
 The lowest such plane is the floor (a higher one is a step of the rim). The clusters
 standing on it all around the food, or beyond the floor seen in their direction, are the
@@ -59,12 +59,11 @@ def _sector(d: np.ndarray, n: int = SECTORS) -> np.ndarray:
 
 
 def _floor_beyond(food_xy: np.ndarray, floor_xy: np.ndarray, reach: float
-                  ) -> tuple[int, int, int]:
-    """How the floor's points `floor_xy` lie about the food (its footprint `food_xy`): in
-    how many directions, and how many of them, it is seen beyond the food (clear of it by
-    RING_M, within `reach` of it, and farther from its centre than most of the food in that
-    direction: a bowl's wall, a ring around its own floor, has the floor inside it); and
-    how many lie far off (over twice `reach` from the food)."""
+                  ) -> tuple[int, int]:
+    """In how many directions about the food (its footprint `food_xy`), and by how many of
+    its points `floor_xy`, the floor is seen beyond it: clear of it by RING_M, within
+    `reach` of it, and farther from its centre than most of the food in that direction (a
+    bowl's wall, a ring around its own floor, has the floor inside it)."""
     gap = cKDTree(food_xy).query(floor_xy)[0]
     c = np.median(food_xy, axis=0)
     out = np.zeros(SECTORS, float)
@@ -76,7 +75,7 @@ def _floor_beyond(food_xy: np.ndarray, floor_xy: np.ndarray, reach: float
     sg = _sector(floor_xy - c)
     beyond = ((gap >= RING_M) & (gap < reach)
               & (np.linalg.norm(floor_xy - c, axis=1) > out[sg]))
-    return len(np.unique(sg[beyond])), int(beyond.sum()), int((gap >= 2 * reach).sum())
+    return len(np.unique(sg[beyond])), int(beyond.sum())
 
 
 def _beyond_floor(part_xy: np.ndarray, food_xy: np.ndarray, floor_xy: np.ndarray) -> bool:
@@ -125,9 +124,8 @@ def _floor_test(X: np.ndarray, floor: Plane, table: Plane, target: np.ndarray,
     rad = np.linalg.norm(foot[stand] - target @ E.T, axis=1)
     first = min(ids, key=lambda i: float(np.median(rad[lab == i])))
     food_xy = foot[stand[lab == first]]
-    sectors, near, far = _floor_beyond(food_xy, foot[on], s.dish_reach_m)
-    # a floor lies around the food; stray points of the table's noise, everywhere
-    if sectors < s.dish_min_sectors or near < max(s.dish_min_points, far + 1):
+    sectors, near = _floor_beyond(food_xy, foot[on], s.dish_reach_m)
+    if sectors < s.dish_min_sectors or near < s.dish_min_points:
         return None
     wall = [i for i in ids
             if i != first and (_surrounds(foot[stand[lab == i]], food_xy)

@@ -49,8 +49,8 @@ class AutoMaskSettings:
     dish_min_sectors: int = 5
     """...in at least this many of 8 directions about the food..."""
     dish_min_points: int = 24
-    """...by at least this many of its points, and by more than lie farther off (over
-    twice `dish_reach_m` from the food: stray points of the table, not a floor)."""
+    """...by at least this many of its points (fewer are stray points of the table a few
+    millimetres above it, not a floor)."""
     grabcut_max_side: int = 200
     """GrabCut runs on the item's crop shrunk to this longest side (speed), then upsampled."""
     grabcut_iterations: int = 5
