@@ -78,17 +78,21 @@ def _floor_beyond(food_xy: np.ndarray, floor_xy: np.ndarray, reach: float
     return len(np.unique(sg[beyond])), int(beyond.sum())
 
 
-def _beyond_floor(part_xy: np.ndarray, food_xy: np.ndarray, floor_xy: np.ndarray) -> bool:
-    """Whether most of the points `part_xy` lie farther from the food (its footprint
-    `food_xy`) than the floor seen in their direction: a piece of the dish's wall or rim,
-    with the floor between it and the food."""
+def _beyond_floor(part_xy: np.ndarray, food_xy: np.ndarray, floor_xy: np.ndarray,
+                  reach: float) -> bool:
+    """Whether most of the points `part_xy` lie beyond the floor seen around the food (its
+    footprint `food_xy`; the floor as in `_floor_beyond`): farther from the food's centre
+    than that floor in their direction, or, where none is seen, farther than `reach` from
+    the food. A piece of the dish's wall or rim: food stands on the floor, not past it."""
     c = np.median(food_xy, axis=0)
-    clear = cKDTree(food_xy).query(floor_xy)[0] >= RING_M
-    sf = _sector(floor_xy[clear] - c)
-    rf = np.linalg.norm(floor_xy[clear] - c, axis=1)
+    tree = cKDTree(food_xy)
+    gap = tree.query(floor_xy)[0]
+    near = (gap >= RING_M) & (gap < reach)
+    sf = _sector(floor_xy[near] - c)
+    rf = np.linalg.norm(floor_xy[near] - c, axis=1)
     sp = _sector(part_xy - c)
     rp = np.linalg.norm(part_xy - c, axis=1)
-    beyond = np.zeros(len(part_xy), bool)
+    beyond = tree.query(part_xy)[0] > reach
     for k in np.unique(sp):
         if (sf == k).any():
             beyond[sp == k] = rp[sp == k] > np.median(rf[sf == k])
@@ -129,7 +133,8 @@ def _floor_test(X: np.ndarray, floor: Plane, table: Plane, target: np.ndarray,
         return None
     wall = [i for i in ids
             if i != first and (_surrounds(foot[stand[lab == i]], food_xy)
-                               or _beyond_floor(foot[stand[lab == i]], food_xy, foot[on]))]
+                               or _beyond_floor(foot[stand[lab == i]], food_xy, foot[on],
+                                                s.dish_reach_m))]
     food = np.zeros(len(X), bool)
     food[stand[~np.isin(lab, wall)]] = True
     rise = float(table.signed_distance(floor.project(np.median(X[food], axis=0))))
