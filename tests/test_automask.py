@@ -197,13 +197,16 @@ def _ring(rng, n, r0, r1, height):
     return np.c_[r * np.cos(a), height(r) + rng.normal(0, 3e-4, n), r * np.sin(a)]
 
 
-def _dish_cloud(rng, food_centre=(0.0, 0.0), floor=0.008):
+def _dish_cloud(rng, food_centre=(0.0, 0.0), floor=0.008, rim_seen=1.0):
     """Table, a dish (level floor `floor` above it out to 55 mm, a rim rising to 22 mm at
-    80 mm) and a ball of food on the floor; the food's point indices."""
+    80 mm, seen over `rim_seen` of its turn in two arcs) and a ball of food on the floor;
+    the food's point indices."""
     table = _ring(rng, 3000, 0.085, 0.25, lambda r: 0 * r)
     dish_floor = _ring(rng, 500, 0.0, 0.055, lambda r: floor + 0 * r)
-    rim = _ring(rng, 400, 0.055, 0.08,
+    rim = _ring(rng, int(800 / rim_seen), 0.055, 0.08,
                 lambda r: floor + (0.022 - floor) * ((r - 0.055) / 0.025) ** 2)
+    turn = np.arctan2(rim[:, 2], rim[:, 0]) / np.pi % 1.0  # two arcs, opposite
+    rim = rim[turn < rim_seen]
     d = rng.normal(size=(500, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     food = np.array([food_centre[0], floor + 0.022, food_centre[1]]) + 0.025 * d
@@ -214,14 +217,15 @@ def _dish_cloud(rng, food_centre=(0.0, 0.0), floor=0.008):
     return _model(P), np.arange(len(P) - len(food), len(P))
 
 
-@pytest.mark.parametrize("centre", [(0.0, 0.0), (0.012, -0.008)])
-def test_food_on_a_dish_stands_on_its_floor(centre):
-    model, food = _dish_cloud(np.random.default_rng(3), centre)
+@pytest.mark.parametrize("centre, rim_seen", [((0.0, 0.0), 1.0), ((0.012, -0.008), 1.0),
+                                              ((0.0, 0.0), 0.3)])
+def test_food_on_a_dish_stands_on_its_floor(centre, rim_seen):
+    model, food = _dish_cloud(np.random.default_rng(3), centre, rim_seen=rim_seen)
     found = find_items(model, _orbit(), automask.AutoMaskSettings())
     assert found.dish is not None
     assert found.dish.rise_m == pytest.approx(0.008, abs=1e-3)
     assert found.plane.signed_distance(np.zeros(3)) == pytest.approx(-0.008, abs=1e-3)
-    (item,) = found.points  # the rim is no item
+    (item,) = found.points  # the rim, whole or in pieces, is no item
     assert set(item) <= set(food) and len(item) > 0.8 * len(food)
     # the dish is background: its floor and rim seed the table's side
     assert len(np.intersect1d(found.table, food)) < 0.1 * len(food)
