@@ -41,7 +41,7 @@ def _in_true_world(plane: dict, report: dict, gt_dir) -> dict:
     The AR world sits some millimetres off the true one (the AR noise and walk), which is
     the scale stage's error, not the closing's: the similarity from the run's cameras to
     the true ones takes it out. Measured on an AMD EPYC: the plane 3.3 mm below the floor
-    in the AR world, 1.5 mm in the true one (a Xeon's SIFT had passed in the AR world)."""
+    in the AR world, 1.5 mm in the true one (the AR-world check had passed on a Xeon)."""
     truth = true_centers(gt_dir)
     cams = [c for c in report["cameras"] if c["name"] in truth]
     sim = umeyama(np.array([c["center_m"] for c in cams]),
