@@ -24,8 +24,10 @@ demo: setup  ## set up, then reconstruct the demo scene into out/demo
 reconstruct:  ## reconstruct SCENE=path into OUT (default out/<name>); ARGS passes options
 	$(VOLE) reconstruct $(SCENE) --out $(OUT) $(ARGS)
 
+# one worker per CPU (at most 4): a module's tests stay on one worker (its fixtures are made
+# once) and the modules start in conftest's order, the slowest first
 test:  ## run the test suite (real colmap on rendered scenes)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n logical --maxprocesses 4 --dist loadfile --no-loadscope-reorder
 
 lint:  ## ruff
 	$(VENV)/bin/ruff check vole_mvs tools tests benchmarks

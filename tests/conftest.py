@@ -45,6 +45,19 @@ def pytest_sessionstart(session):
                     "installs it with apt)", returncode=1)
 
 
+SLOWEST_FIRST = ("test_temple.py", "test_layouts_agree.py", "test_resume.py", "test_batch.py",
+                 "test_plate.py", "test_e2e.py", "test_checkerboard.py", "test_automask.py",
+                 "test_bad_input.py", "test_export.py", "test_conventions.py")
+"""The modules that run several whole reconstructions, slowest first. `make test` hands
+whole modules to its workers in collection order: a slow module handed out last keeps
+every other worker waiting for it."""
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order kept
+
+
 def _optional_openmvs_skip(item) -> bool:
     """The one skip CI lets stand: an `openmvs` test without the optional OpenMVS build,
     unless .ci/run's OpenMVS step asked for it (VOLE_REQUIRE_OPENMVS=1)."""

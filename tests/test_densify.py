@@ -19,7 +19,8 @@ import pytest
 
 from tests.synth_views import SynthScene, make_scene
 from vole_mvs.errors import InputError, ReconstructionError
-from vole_mvs.mvs.densify import DenseCloud, DenseSettings, densify
+from vole_mvs.mvs.densify import DenseCloud, densify
+from vole_mvs.mvs.settings import DenseSettings
 
 SETTINGS = DenseSettings()
 

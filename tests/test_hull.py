@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from vole_mvs.errors import ReconstructionError
-from vole_mvs.mvs.hull import HullSettings, carve_visual_hull
+from vole_mvs.mvs.hull import carve_visual_hull
+from vole_mvs.mvs.settings import HullSettings
 from vole_mvs.mvs.views import View
 
 W, H, F = 320, 240, 300.0  # 1 px is about 1.2 mm at 35 cm

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from vole_mvs.mvs.hull_fusion import FusionSettings, SeenPoints, fuse
+from vole_mvs.mvs.hull_fusion import SeenPoints, fuse
+from vole_mvs.mvs.settings import FusionSettings
 from vole_mvs.mvs.support import Plane
 from vole_mvs.mvs.voxels import Grid, occupancy, surface
 

@@ -13,13 +13,13 @@ from scipy.spatial import Delaunay
 
 from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.meshing import (
-    MeshSettings,
     MeshStats,
     closed_surface,
     footprint_points,
     graphcut_mesh,
     visibility_pairs,
 )
+from vole_mvs.mvs.settings import MeshSettings
 from vole_mvs.mvs.support import Plane, fit_support_plane
 from vole_mvs.mvs.views import View
 

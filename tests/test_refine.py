@@ -7,7 +7,8 @@ import pymeshlab
 import pytest
 import trimesh
 
-from vole_mvs.mvs.refine import REFINE_PRESETS, RefineSettings, preset, refine_mesh
+from vole_mvs.mvs.refine import preset, refine_mesh
+from vole_mvs.mvs.settings import REFINE_PRESETS, RefineSettings
 
 R = 0.04
 

@@ -7,12 +7,15 @@ from dataclasses import dataclass, field, replace
 from .colmap.conf import SFM_PRESETS, SfmConf
 from .errors import InputError
 from .metric.conf import AlignConf
-from .mvs.densify import DenseSettings
-from .mvs.hull import HullSettings
-from .mvs.hull_fusion import FusionSettings
-from .mvs.item_volume import METHODS
-from .mvs.meshing import MeshSettings
-from .mvs.refine import REFINE_PRESETS, RefineSettings
+from .mvs.settings import (
+    METHODS,
+    REFINE_PRESETS,
+    DenseSettings,
+    FusionSettings,
+    HullSettings,
+    MeshSettings,
+    RefineSettings,
+)
 from .scene.safety import Limits
 
 SCALE_SOURCES = ("ar", "checkerboard", "factor")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .config import ReconstructConf
 from .errors import InputError, ReconstructionError
@@ -18,8 +19,11 @@ from .scene.checks import validate_scene
 from .scene.load import preload, scene_root
 from .scene.metric import require_scale_source
 from .sfm_ladder import run_ladder
-from .stages import STAGE_ORDER, dense, masks, mesh, scale, sfm
+from .stages import STAGE_ORDER
 from .workspace import Workspace, out_path, write_json
+
+if TYPE_CHECKING:
+    from .stages.dense import DenseResult
 
 
 def run(scene_path: Path, out: Path, conf: ReconstructConf, *, fmt: str | None = None,
@@ -70,6 +74,10 @@ def _forced(stage: str | None) -> tuple[str, ...]:
 
 def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_invert,
          st: Stages, early, food: str | None):
+    # The stages load the mesh libraries (a second or more): only once the capture and the
+    # arguments have passed their checks, so that a bad one is refused at once.
+    from .stages import dense, masks, mesh
+
     with st.stage("load"):
         if early is None:  # a capture whose frames are decoded into the workspace (Stray)
             scene = load_scene(scene_path, fmt, mask_invert=mask_invert,
@@ -105,7 +113,7 @@ def _run(scene_path: Path, ws: Workspace, conf: ReconstructConf, fmt, mask_inver
     return report, write_page
 
 
-def _preview_points(result: dense.DenseResult):
+def _preview_points(result: DenseResult):
     """At most ~20k of the food points, evenly taken, for the page's 3D view."""
     obj = result.object_cloud
     return obj.points[:: max(1, len(obj) // 20000)]
@@ -115,6 +123,8 @@ def _sfm_and_scale(scene, ws: Workspace, conf: ReconstructConf, st: Stages,
                    warnings: list[str]):
     """The sparse model and its metric scale; a model the AR positions contradict (bundle
     adjustments cut short can bend one) is mapped again with COLMAP's full adjustment."""
+    from .stages import scale, sfm
+
     with st.stage("sfm", f"{len(scene.frames)} frames"):
         # weak registration escalates; the first rung is the preset itself
         sfm_res, sfm_conf, ladder = run_ladder(sfm.main, scene, ws, conf.sfm,

@@ -33,67 +33,11 @@ import numpy as np
 
 from vole_mvs.errors import InputError, ReconstructionError
 from vole_mvs.mvs.raster import ellipse
+from vole_mvs.mvs.settings import DenseSettings
 from vole_mvs.mvs.views import View
 from vole_mvs.mvs.zncc import BoxMean, zncc
 
 Progress = Callable[[int, int], None]
-
-
-@dataclass(frozen=True)
-class DenseSettings:
-    """Knobs of the dense stage; the defaults suit 40–80 phone frames around one food item."""
-
-    max_resolution: int = 512
-    """Longest image side (px) the stereo runs at; larger views are downscaled (K scaled)."""
-    max_ref_views: int = 48
-    """Most views that get a depth map; above it a spread subset (farthest viewing directions)
-    is taken. Every view can still serve as a matching neighbour."""
-    num_neighbors: int = 4
-    """Neighbour views matched against each reference."""
-    min_angle_deg: float = 4.0
-    """Smallest triangulation angle (at the box centre) for a neighbour: below it depth is noisy."""
-    max_angle_deg: float = 32.0
-    """Largest triangulation angle: above it appearance changes too much for ZNCC windows."""
-    best_angle_deg: float = 15.0
-    """Triangulation angle neighbours are preferred at (Gaussian weight, 10° wide)."""
-    num_depths: int = 96
-    """Fronto-parallel planes, uniform in inverse depth between each view's near and far."""
-    depth_margin: float = 0.02
-    """Relative widening of each view's [near, far] from the box corners (box may be tight)."""
-    window: int = 7
-    """ZNCC window side (px, odd) at the stereo resolution."""
-    best_k: int = 2
-    """Matching cost per plane = mean of the best `best_k` of the neighbour costs."""
-    min_zncc: float = 0.5
-    """Reject a pixel whose aggregated ZNCC at the chosen depth is below this."""
-    min_texture: float = 1.5
-    """Reject a pixel whose grey std over the window is below this (8-bit levels)."""
-    max_cost_ratio: float = 0.9
-    """Ambiguity test: reject when best cost > ratio × best cost away (> 2 planes) from it."""
-    refine_iterations: int = 2
-    """Local re-sweeps through the current depth map (window follows the surface); 0 = none."""
-    coarse_to_fine: bool = True
-    """Sweep at half resolution with half the planes, then refine at full resolution: about
-    3x faster at 512 px for the same accuracy on the synthetic scenes."""
-    coarse_min_size: int = 240
-    """Shorter image side (px, stereo resolution) from which `coarse_to_fine` applies: below
-    it the half-resolution windows are too coarse for small items."""
-    mask_margin_px: int = 24
-    """With masks: also match this band (px at stereo resolution) of table around the food,
-    which later fits the support plane. Without masks the box's image footprint plus this band
-    is used."""
-    fusion_views: int = 6
-    """Depth maps (nearest viewing directions) each depth is checked against."""
-    min_consistent: int = 2
-    """Other depth maps that must agree with a depth for it to become a point."""
-    max_depth_error: float = 0.01
-    """Relative depth difference under which two depth maps agree."""
-    max_reproj_error_px: float = 1.0
-    """Forward–backward reprojection error (px, stereo resolution) under which they agree."""
-    normal_step_px: int = 2
-    """Half-step of the central differences the normals take on the depth map."""
-    workers: int = 2
-    """Threads over reference views (0 = os.cpu_count())."""
 
 
 @dataclass

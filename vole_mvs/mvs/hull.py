@@ -32,52 +32,11 @@ from scipy.optimize import linprog
 
 from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.refine import signed_volume_m3
+from vole_mvs.mvs.settings import HullSettings
 from vole_mvs.mvs.views import View
 from vole_mvs.mvs.voxels import level_set_mesh
 
 _EMPTY, _SPLIT, _FULL = np.int8(-1), np.int8(0), np.int8(1)
-
-
-@dataclass(frozen=True)
-class HullSettings:
-    """How the visual hull is carved."""
-
-    resolution: int = 160
-    """Finest voxels along the longest side of the bounds (the voxel size is that side / this)."""
-    coarse_resolution: int = 20
-    """Cells along the longest side at the first level; each level halves the cell size."""
-    min_fraction: float = 1.0
-    """Share of the views that see a point whose masks must contain it. 1.0 is the exact hull;
-    0.95 lets a few bad masks (a missed piece of crust, a pose off by a pixel) not bite holes."""
-    min_views: int = 3
-    """Points seen by fewer views are empty: a cone from one or two views is not a shape."""
-    other_labels_occlude: bool = True
-    """Pixels of other items do not carve: they may hide this item (plates with several foods).
-    False treats them as background, which is exact only when items never overlap in a view."""
-    min_label_fraction: float = 0.5
-    """With `other_labels_occlude`, a point must fall on this item's own pixels in at least this
-    share of the views that see it, so another item's interior is not kept."""
-    margin_px: float = 1.0
-    """Added to the projected radius of a cell before it is decided wholly inside or outside,
-    covering the distance transform's and bilinear lookup's error."""
-    sdf_blur_px: float = 1.0
-    """Gaussian sigma applied to each view's signed distance field. Pixel staircases make every
-    silhouette wobble by a fraction of a pixel, and the hull takes the minimum over views, so
-    the wobble turns into a systematic shrinkage: -1.3 % of a sphere's hull at 1.2 mm pixels
-    unblurred, -0.85 % at sigma 1. Larger sigmas move smooth contours in (sigma^2 / 2r) and
-    thin parts (under ~4 sigma px wide) more than they gain."""
-    sdf_window_px: int = 48
-    """Each view's distance field is exact this far from the item's mask and clamped beyond.
-    Clamping never makes a wrong decision, but a cell whose projected radius exceeds this is
-    never decided empty from that view, only split: keep it above a first-level cell's size."""
-    near_m: float = 0.01
-    """Depth below which a point counts as behind the camera. A view whose mask of the item
-    touches no image border sees all of the item and carves everywhere (outside the frame and
-    behind it); one whose mask runs off the frame says nothing beyond the frame."""
-    bounds_padding: float = 0.05
-    """Default bounds grow by this fraction of their extent on every side."""
-    max_voxels: int = 40_000_000
-    """Refuse grids larger than this at the finest level (memory: ~5 bytes a voxel)."""
 
 
 @dataclass

@@ -44,46 +44,10 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from vole_mvs.errors import ReconstructionError
+from vole_mvs.mvs.settings import FusionSettings
 from vole_mvs.mvs.support import Plane
 from vole_mvs.mvs.views import View
 from vole_mvs.mvs.voxels import Grid, occupancy, surface
-
-
-@dataclass(frozen=True)
-class FusionSettings:
-    """How the graph-cut mesh and the visual hull are fused (see `vole_mvs.mvs.hull_fusion`)."""
-
-    voxel_m: float = 0.0006
-    """Voxel edge (metres) of the fusion grid; coarsened to keep ``max_cells`` on the longest
-    side. Marching cubes then gives a mesh under the refinement's face budget for a food of
-    up to ~300 mL, so it is not simplified again."""
-    max_cells: int = 256
-    """Most voxels along the longest side of the food's box."""
-    carve_margin_m: float = 0.002
-    """A voxel is seen free in a view when it lies at least this far in front of the nearest
-    dense point at its pixel; above the noise of the grazing points near the table (~2 mm)."""
-    min_cos: float = 0.25
-    """Floor of the cosine between a point's normal and the ray that divides the margin, so
-    a grazing point needs a voxel at most ``carve_margin_m / min_cos`` in front."""
-    zbuffer_px: int = 3
-    """Cell size (view pixels) of the per-view depth buffers of the dense points: large enough
-    that the points cover the surfaces they sample without holes."""
-    underside_cos: float = 0.0
-    """Hull voxels whose nearest hull surface faces the table (its normal · the plane's normal
-    below this) are added without the free-space test: cameras above the table see such
-    surfaces only at grazing angles, and the few dense points there are too noisy to carve
-    by (confident points 2–3 mm inside the surface have "carved" 40 % of an underside)."""
-    fill_seen: bool = False
-    """Also add hull voxels that are not under the cut when no view sees free space through
-    them; False adds underside voxels only."""
-    underside_min_height_m: float = 0.003
-    """Underside voxels lower than this above the plane are left to the cut (with
-    ``fill_seen`` they take the free-space test like the others): no silhouette sees into the
-    wedge under the contact line, so the hull overshoots there (+0.5–1.7 mL per 4 mm slab)."""
-    support_radius_m: float = 0.002
-    """Cut voxels outside the hull with no food point this close are removed."""
-    min_component_fraction: float = 0.05
-    """Pieces of the fused solid smaller than this fraction of the largest are dropped."""
 
 
 @dataclass

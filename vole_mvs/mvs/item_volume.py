@@ -16,26 +16,16 @@ from ..errors import ReconstructionError
 from ..volume import VolumeResult, mesh_volume
 from .densify import DenseCloud
 from .hull import HullResult
-from .hull_fusion import FusionSettings, SeenPoints, fuse
-from .meshing import MeshSettings, MeshStats, graphcut_mesh
+from .hull_fusion import SeenPoints, fuse
+from .meshing import MeshStats, graphcut_mesh
 from .openmvs import OpenMVSMesh
-from .refine import RefineSettings, refine_mesh
+from .refine import refine_mesh
+from .settings import MeshSettings, RefineSettings, VolumeSettings
 from .support import Plane
 from .views import View
 
-METHODS = ("auto", "fused", "graphcut", "hull")
 MIN_POINTS = 200
 """Fewer food points than this make no graph-cut mesh."""
-
-
-@dataclass(frozen=True)
-class VolumeSettings:
-    method: str = "auto"
-    """graphcut | hull | fused (the graph cut, with the hull where the food faces the table)
-    | auto (fused; the hull alone where no graph-cut mesh could be made)."""
-    mesh: MeshSettings = MeshSettings()
-    refine: RefineSettings = RefineSettings()
-    fusion: FusionSettings = FusionSettings()
 
 
 @dataclass(frozen=True)

@@ -59,14 +59,13 @@ from scipy.spatial import Delaunay, cKDTree
 from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.point_noise import surface_noise
 from vole_mvs.mvs.raster import disk
+from vole_mvs.mvs.settings import MeshSettings
 from vole_mvs.mvs.support import Plane
 from vole_mvs.mvs.topology import edge_keys, nonmanifold_edges
 from vole_mvs.mvs.views import View
 
 log = logging.getLogger(__name__)
 
-NOISE_FACTOR = 1.0
-"""σ over the points' measured scatter (`MeshSettings.noise_factor`)."""
 
 _HARD = 1e12
 """Capacity standing for infinity: far above any sum of votes, still exact in float64."""
@@ -74,99 +73,6 @@ _HARD = 1e12
 _EDGES = np.array([(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)])
 _FACET_ORDER = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
 """Vertices of facet k of a cell: all but vertex k."""
-
-
-@dataclass(frozen=True)
-class MeshSettings:
-    """Settings of `graphcut_mesh`; defaults follow OpenMVS ReconstructMesh where it has them."""
-
-    visibility_weight: float = 1.0
-    """α: capacity one (point, view) ray adds to each facet it crosses and to the cell behind
-    the point. Only its ratio to ``quality_weight`` and ``plane_inside_weight`` matters."""
-
-    quality_weight: float = 1.0
-    """λ: smoothness, the weight of the surface-quality term on every facet (OpenMVS kQual).
-    Larger gives smoother surfaces that bridge more noise, and erodes thin parts."""
-
-    sigma: float | None = None
-    """σ (metres): the distance behind each point where its inside vote lands, and the scale of
-    the discount on facets crossed near the point. None: ``sigma_factor`` × the median
-    nearest-neighbour distance of the points. Must stay below the thinnest part of the food;
-    larger values bias the surface outwards (see `graphcut_mesh`)."""
-
-    sigma_factor: float = 1.0
-    """Multiplier of the median nearest-neighbour distance when ``sigma`` is None (OpenMVS's
-    thickness factor, applied to the spacing instead of the median Delaunay edge)."""
-
-    noise_factor: float = NOISE_FACTOR
-    """With ``sigma`` None, σ is at least this multiple of the points' measured scatter
-    across the surface (`vole_mvs.mvs.point_noise`). Where texture is weak the dense points
-    scatter 2–4× their spacing, and more of them lie inside the true surface than outside
-    (measured against the true meshes of the generated scenes: median 0.8–1.2 mm inside,
-    before any masking); with σ the spacing the rays to the innermost points carve the
-    food's outer layer and the cut follows their inner envelope. A σ of their scatter keeps
-    the free space near each point uncarved. On symmetric noise it would lift the volume
-    instead (+1 % on a sphere with 2 mm noise), so it corrects a measured bias of the dense
-    points; 0: the spacing alone. Chosen on the generalisation suite's tuning set
-    (benchmarks/README.md)."""
-
-    noise_radius_m: float = 0.006
-    """Radius (metres) of the neighbourhoods the scatter is measured over: wider than the
-    patches a weak-texture depth error spans, small against a food's curvature."""
-
-    min_component_fraction: float = 0.1
-    """Keep only closed components whose volume is at least this fraction of the largest one
-    (1.0 keeps only the largest). Floating islands from outlier points fall below it."""
-
-    plane_margin: float = 0.002
-    """Points closer than this to the support plane (metres), or below it, are dropped: they
-    are table points the masks let through, or noise under the table; the footprint points
-    replace them."""
-
-    footprint_spacing: float | None = None
-    """Spacing (metres) of the points added on the plane under the food. None: twice the
-    median nearest-neighbour distance of the input points, clamped to 0.5–10 mm."""
-
-    footprint_closing: int = 2
-    """Radius, in footprint cells, of the morphological closing that turns the scattered
-    projections of the food points into a region; holes wider than ~2× this stay open
-    (a ring-shaped food keeps its hole)."""
-
-    footprint_shrink: float = 1.0
-    """The footprint is shrunk by this many cells so the added plane points stay inside the
-    food's outline instead of sticking out past its foot."""
-
-    support_reach: float = 0.1
-    """Table points (``support`` and food points within ``plane_margin``) farther than this
-    fraction of the food's footprint diameter from the food's footprint are ignored: the
-    rays that carve undercuts start under or right next to the food, and the farther ones
-    only grow the hull that every ray walks through (0.1 and 0.5 gave the same volumes
-    within 0.05 %, at half the walking time)."""
-
-    support_weight: float = 1.0
-    """Weight of a ray to a table point, in units of α."""
-
-    plane_inside_weight: float | None = None
-    """Inside (sink) capacity, in units of α, of every cell standing on a footprint facet: the
-    prior that the footprint is food. None: 1.0 when ``support`` points are given, 0.1
-    otherwise. With table points their rays carve the undercuts and a firm prior keeps the
-    foot on the table (0.1 lets a ball's foot be carved: −1.6 %); without them nothing
-    carves under an overhang and a weak prior lets the smoothness term round it off (1.0
-    without support: ball +12 %). Volumes for the shapes in the module notes."""
-
-    max_rays_per_point: int | None = 4
-    """Walk the rays of at most this many views per point (the first ones of its visibility:
-    the reference view and its best partners), None for all. The ray walk is most of the
-    mesher's time and neighbouring points' rays cross the same cells: 4 of ~6.5 views per
-    point changes the cut's volume by a few tenths of a % at most, in about two thirds of
-    the walking time (benchmarks/README.md, design notes)."""
-
-    max_walk_steps: int = 4096
-    """Ray walks still unfinished after this many cells are dropped (a guard against cycling
-    on degenerate geometry; legitimate walks cross tens of cells)."""
-
-    repair_iterations: int = 10
-    """Rounds of relabelling the cells around non-manifold edges before giving up."""
 
 
 @dataclass

@@ -10,75 +10,15 @@ by several percent on a coarse mesh).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import pymeshlab
 import trimesh
 
 from vole_mvs.errors import ReconstructionError
+from vole_mvs.mvs.settings import REFINE_PRESETS, RefineSettings
 from vole_mvs.mvs.topology import is_closed
-
-
-@dataclass(frozen=True)
-class RefineSettings:
-    """Which refinement steps run, in the fixed order they are listed here, and how."""
-
-    remove_small_components: bool = True
-    """Drop connected pieces (floaters, speckle from the dense stage) smaller than below."""
-    min_component_fraction: float = 0.1
-    """A piece whose bounding-box diagonal is under this fraction of the whole mesh's is removed."""
-    clean: bool = True
-    """Merge duplicate vertices, drop duplicate and zero-area faces and unreferenced vertices."""
-    repair_non_manifold: bool = True
-    """Remove faces on edges shared by more than two faces and split non-manifold vertices;
-    hole closing and a trustworthy volume both need a 2-manifold."""
-    close_holes: bool = True
-    """Close holes (the faces removed above leave some) bounded by at most `max_hole_edges`."""
-    max_hole_edges: int = 1000
-    """Largest hole, in boundary edges, that is closed. A large opening is a missing surface,
-    not a defect: the volume check (vole_mvs.volume) decides whether closing it is credible."""
-    reorient: bool = True
-    """Make face orientation coherent across each piece (volume sign depends on it)."""
-    target_faces: int | None = None
-    """Quadric edge-collapse simplification down to this many faces; None leaves the count."""
-    remesh: bool = False
-    """Isotropic explicit remeshing: even triangles, better for smoothing and for display."""
-    remesh_edge_fraction: float = 0.005
-    """Target edge length of the remeshing, as a fraction of the bounding-box diagonal."""
-    remesh_iterations: int = 5
-    """Split/collapse/flip/relax rounds of the remeshing."""
-    flip_edges: bool = False
-    """Flip edges where that makes triangles better shaped on near-planar regions."""
-    denoise: bool = False
-    """Two-step (normal-then-position) denoising, which keeps sharp edges that Taubin rounds."""
-    denoise_steps: int = 3
-    """Outer iterations of the two-step denoising."""
-    denoise_normal_threshold_deg: float = 60.0
-    """Normals differing by more than this are not averaged (feature angle)."""
-    smoothing: str = "taubin"
-    """"taubin" (lambda/mu, volume-preserving), "laplacian" (shrinks: test only), or "none"."""
-    smoothing_steps: int = 10
-    """Smoothing iterations (each Taubin step is one shrink and one inflate pass)."""
-    taubin_lambda: float = 0.5
-    """Taubin shrink factor."""
-    taubin_mu: float = -0.51
-    """Taubin inflate factor; |mu| slightly above lambda cancels the shrinkage. The textbook
-    -0.53 (pass band 0.1) inflates low frequencies, a sphere included: +0.9 % volume on a
-    1280-face sphere, +0.25 % at 5120; -0.51 measured +0.24 % and +0.08 % and denoises as well."""
-
-    def __post_init__(self):
-        if self.smoothing not in ("taubin", "laplacian", "none"):
-            raise ValueError(f"smoothing must be taubin, laplacian or none, not {self.smoothing!r}")
-
-
-REFINE_PRESETS: dict[str, RefineSettings] = {
-    "fast": RefineSettings(target_faces=50_000, smoothing_steps=5),
-    "default": RefineSettings(target_faces=200_000),
-    "accurate": RefineSettings(remesh=True, remesh_edge_fraction=0.008, flip_edges=True,
-                               denoise=True),
-}
-"""Named refinement settings; all keep a closed mesh's volume within 0.5 % on the test shapes."""
 
 
 def to_meshset(mesh: trimesh.Trimesh) -> pymeshlab.MeshSet:

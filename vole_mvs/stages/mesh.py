@@ -18,7 +18,8 @@ import trimesh
 
 from ..config import ReconstructConf
 from ..errors import ReconstructionError
-from ..mvs.item_volume import ItemEvidence, VolumeSettings, item_volume, thin_cloud
+from ..mvs.item_volume import ItemEvidence, item_volume, thin_cloud
+from ..mvs.settings import VolumeSettings
 from ..workspace import Workspace, settings_tag, write_json
 from .dense import DenseResult
 from .masks import MasksResult

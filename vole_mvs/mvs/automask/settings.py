@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from vole_mvs.mvs.hull import HullSettings
+from vole_mvs.mvs.settings import HullSettings
 
 METHOD = "sparse-seeds+grabcut+hull"
 
