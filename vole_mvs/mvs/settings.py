@@ -1,8 +1,9 @@
 """The settings of every built-in MVS step, as frozen dataclasses with a docstring per field.
 
-They live apart from the steps they configure so that `vole_mvs.config`, and with it every
-check of a capture and of the command line, loads without the mesh libraries (trimesh,
-pymeshlab, SciPy's optimisers): a bad capture is refused in a fraction of a second.
+They live apart from the steps they configure (`densify`, `hull`, `hull_fusion`, `meshing`,
+`refine`, `item_volume`) so that `vole_mvs.config`, and with it every check of a capture and
+of the command line, loads without the mesh libraries (trimesh, pymeshlab, SciPy's
+optimisers, about a second and a half): a bad capture is refused before they are loaded.
 """
 
 from __future__ import annotations
