@@ -13,6 +13,12 @@ Measured against the exact (continuous) hull of a sphere: -0.12 % with exact sil
 -0.6 % to -0.9 % with pixel masks (0.6-1.2 mm pixels): each binary mask's outline is off by
 ~0.12 px rms, and the minimum over views turns that noise into a small shrinkage.
 
+Masks whose outlines are off by a few pixels (a segmentation tight in one view, loose in
+the next, ragged along its edge) break the minimum: at every point it follows the most
+eroded view, so the hull shrinks by a multiple of the outline noise (much of a thin item's
+volume). With `HullSettings.edge_noise_px` the views that agree within that noise are
+averaged instead (`_agree`); `vole_mvs.mvs.hull_noise` finds the noise from the masks.
+
 A visual hull can only over-estimate: concavities and the undercut of a flat-bottomed item near
 the table are never outside any silhouette (a few % of volume; see benchmarks/README.md).
 It is only as good as the poses: project masks with SfM-refined cameras, never raw AR poses.
@@ -78,6 +84,10 @@ class HullSettings:
     """Default bounds grow by this fraction of their extent on every side."""
     max_voxels: int = 40_000_000
     """Refuse grids larger than this at the finest level (memory: ~5 bytes a voxel)."""
+    edge_noise_px: float = 0.0
+    """Standard deviation (pixels) of the masks' outlines about the true silhouettes. Views
+    whose distances at a point lie within this noise of the nearest one are averaged
+    instead of taking the minimum (see `_agree`). 0 is the exact hull."""
 
 
 @dataclass
@@ -350,7 +360,8 @@ def _classify(views, pts: _Points, half: float, plane, origin, s: HullSettings) 
         r = np.float32(pv.f * rho) / np.maximum(z - np.float32(rho), s.near_m) * (1.0 + off2)
         r += np.float32(s.margin_px)
         n_see += seen
-        n_out += seen & (sd < -r)
+        # with edge noise the hull's distance may lie up to 3σ above the nearest view's
+        n_out += seen & (sd < -(r + np.float32(3.0 * s.edge_noise_px)))
         n_in += seen & (sdl > r)
     need = np.maximum(np.ceil(s.min_fraction * n_see - 1e-6), 1)
     empty = (n_see - n_out < need) | (n_see < s.min_views)
@@ -370,15 +381,19 @@ def _signed_hull_distance(views, pts: _Points, plane, origin, s: HullSettings) -
     shape = pts.xyz.shape[:2]
     n_see = np.zeros(shape, np.int16)
     n_own = np.zeros(shape, np.int16)
-    use_order = s.min_fraction < 1.0
+    use_order = s.min_fraction < 1.0 or s.edge_noise_px > 0
+    noise = np.empty((len(views), *shape), np.float32) if s.edge_noise_px > 0 else None
     phi = np.full(shape, np.inf, np.float32)
     per_view = np.full((len(views), *shape), np.inf, np.float32) if use_order else None
     for i, pv in enumerate(views):
         _, _, z, seen, sd, sdl = _lookup(pv, pts, s.near_m)
         # Pixels to metres at the point's depth: the scale only matters near zero, where the
         # linear interpolation of marching cubes places the surface.
-        d = sd * np.maximum(z, s.near_m) * np.float32(1.0 / pv.f)
+        px_m = np.maximum(z, s.near_m) * np.float32(1.0 / pv.f)
+        d = sd * px_m
         d[~seen] = np.inf
+        if noise is not None:
+            noise[i] = px_m * np.float32(s.edge_noise_px)
         n_see += seen
         n_own += seen & (sdl > 0)
         if use_order:
@@ -388,13 +403,45 @@ def _signed_hull_distance(views, pts: _Points, plane, origin, s: HullSettings) -
     if use_order:
         need = np.maximum(np.ceil(s.min_fraction * n_see - 1e-6), 1).astype(np.int64)
         k = np.clip(n_see - need, 0, len(views) - 1)
-        per_view.sort(axis=0)
-        phi = np.take_along_axis(per_view, k[None], axis=0)[0]
+        if noise is not None:
+            phi = _agree(per_view, noise, k)
+        else:
+            per_view.sort(axis=0)
+            phi = np.take_along_axis(per_view, k[None], axis=0)[0]
     bad = (n_see < s.min_views) | (n_own < s.min_label_fraction * n_see)
     if plane is not None:
         phi = np.minimum(phi, _plane_height(pts, plane, origin))
     phi[bad] = -np.inf
     return pts.unpack(phi)
+
+
+def _agree(d: np.ndarray, noise: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Per point, the mean of the views' distances ``d`` (views × points) weighted by how
+    far each lies above the (k+1)-th smallest, in units of its own edge noise (Gaussian,
+    cut at 3σ; the k smallest are dropped as the order statistic drops them).
+
+    A point near the surface lies on or near the outline in several views. With exact
+    outlines the nearest is the hull's distance; with noisy outlines the minimum picks the
+    most eroded view there and shrinks the hull by a multiple of the noise. Views whose
+    distances differ by less than their noise cannot be told apart, so their mean is the
+    estimate; with no noise this is the minimum (or the order statistic)."""
+    if not k.any():
+        ref = d.min(axis=0, keepdims=True)
+        keep = np.isfinite(d)
+    else:
+        ds = np.sort(d, axis=0)
+        ref = np.take_along_axis(ds, k[None], axis=0)
+        # the k views below the reference are dropped, ties with it kept
+        keep = np.isfinite(d) & (d >= ref)
+    with np.errstate(invalid="ignore"):
+        x = (d - ref) / np.maximum(noise, np.float32(1e-9))
+    keep &= x <= 3.0
+    w = np.where(keep, np.exp(np.float32(-0.5) * np.square(np.where(keep, x, 0))),
+                 np.float32(0.0))
+    tot = w.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        phi = np.where(tot > 0, (w * np.where(keep, d, 0)).sum(axis=0) / tot, ref[0])
+    return phi.astype(np.float32)
 
 
 def _carve_grid(pvs, lo, hi, plane, s: HullSettings):
@@ -438,7 +485,8 @@ def _carve_grid(pvs, lo, hi, plane, s: HullSettings):
     band_phi = np.empty(len(idx), np.float32)
     # The order statistic (min_fraction < 1) holds every view's distance at once: bound it
     # to about 64 MB by carving the band in chunks.
-    chunk = len(idx) if s.min_fraction >= 1.0 else max(_ROW, (1 << 24) // len(pvs))
+    chunk = (len(idx) if s.min_fraction >= 1.0 and s.edge_noise_px <= 0
+             else max(_ROW, (1 << 24) // len(pvs)))
     for a in range(0, len(idx), chunk):
         pts = _Points((idx[a:a + chunk] + 0.5) * vox)
         band_phi[a:a + chunk] = _signed_hull_distance(pvs, pts, plane, lo, s)

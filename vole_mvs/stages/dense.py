@@ -30,7 +30,8 @@ from ..mvs.contact import (
 )
 from ..mvs.densify import DenseCloud, densify
 from ..mvs.floor import SeenFloor, floor_warning, seen_floor
-from ..mvs.hull import HullResult, carve_visual_hull
+from ..mvs.hull import HullResult
+from ..mvs.hull_noise import noisy_hull
 from ..mvs.point_labels import mask_labels
 from ..mvs.support import Plane, fit_support_plane
 from ..report_checks import mask_agreement
@@ -180,7 +181,7 @@ def main(masks: MasksResult, scale: ScaleResult, ws: Workspace, conf: Reconstruc
 
 def _hulls(masks: MasksResult, plane: Plane | None, conf: ReconstructConf
            ) -> dict[int, HullResult]:
-    return {k: carve_visual_hull(masks.views, label=k, plane=plane, settings=conf.hull)
+    return {k: noisy_hull(masks.views, label=k, plane=plane, settings=conf.hull)
             for k in range(1, masks.n_items + 1)}
 
 
