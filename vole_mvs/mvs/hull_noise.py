@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.hull import HullResult, HullSettings, carve_visual_hull
 from vole_mvs.mvs.raster import Faces, silhouette
 from vole_mvs.mvs.views import View
@@ -69,37 +70,54 @@ def noisy_hull(views: list[View], *, label: int, plane=None,
     """The visual hull carved with the outline noise its masks show (`outline_offset` zero);
     the exact hull when that is already about zero. ``stats["edge_noise_px"]`` and
     ``stats["outline_offset_px"]`` record the noise chosen and the offset it leaves."""
-    def carve(px: float) -> tuple[HullResult, float]:
-        h = carve_visual_hull(views, label=label, plane=plane,
-                              settings=replace(settings, edge_noise_px=px))
+    def carve(px: float) -> tuple[HullResult, float] | None:
+        try:
+            h = carve_visual_hull(views, label=label, plane=plane,
+                                  settings=replace(settings, edge_noise_px=px))
+        except ReconstructionError:
+            if px == 0:
+                raise
+            return None  # so much noise assumed that the hull left the views' box
         return h, outline_offset(h, views, label, search.max_views)
 
     best, off = carve(0.0)
     chosen = 0.0
     if off < -search.tolerance_px:
-        # the offset grows with the noise assumed (the hull only grows): regula falsi
-        # (Illinois) on [0, max_px], keeping the carve whose offset is nearest zero
-        a, fa = 0.0, off
-        b = search.max_px
-        hb, fb = carve(b)
-        if abs(fb) < abs(off):
-            best, off, chosen = hb, fb, b
-        last = 0
-        for _ in range(search.steps if fb > 0 else 0):
-            mid = b - fb * (b - a) / (fb - fa)
-            h, o = carve(mid)
-            if abs(o) < abs(off):
-                best, off, chosen = h, o, mid
-            if abs(o) <= search.tolerance_px:
-                break
-            if o < 0:
-                a, fa = mid, o
-                fb = fb / 2 if last < 0 else fb
-                last = -1
-            else:
-                b, fb = mid, o
-                fa = fa / 2 if last > 0 else fa
-                last = 1
+        best, off, chosen = _search(carve, best, off, search)
     best.stats["edge_noise_px"] = round(chosen, 3)
     best.stats["outline_offset_px"] = round(off, 3)
     return best
+
+
+def _search(carve, best: HullResult, off: float, search: NoiseSearch):
+    """Regula falsi (Illinois) on [0, max_px] for the noise whose hull has outline offset
+    zero; it grows with the noise assumed (the hull only grows). The carve whose offset is
+    nearest zero, its offset and its noise."""
+    chosen = 0.0
+    a, fa = 0.0, off
+    b, got = search.max_px, carve(search.max_px)
+    while got is None and b > search.max_px / 8:
+        b /= 2
+        got = carve(b)
+    if got is None:
+        return best, off, chosen
+    if abs(got[1]) < abs(off):
+        best, off, chosen = got[0], got[1], b
+    fb, last = got[1], 0
+    for _ in range(search.steps if fb > 0 else 0):
+        mid = b - fb * (b - a) / (fb - fa)
+        got = carve(mid)
+        if got is None:
+            b = mid
+            continue
+        if abs(got[1]) < abs(off):
+            best, off, chosen = got[0], got[1], mid
+        if abs(got[1]) <= search.tolerance_px:
+            break
+        if got[1] < 0:
+            a, fa = mid, got[1]
+            fb, last = (fb / 2 if last < 0 else fb), -1
+        else:
+            b, fb = mid, got[1]
+            fa, last = (fa / 2 if last > 0 else fa), 1
+    return best, off, chosen
