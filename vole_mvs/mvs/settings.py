@@ -108,6 +108,10 @@ class HullSettings:
     """Default bounds grow by this fraction of their extent on every side."""
     max_voxels: int = 40_000_000
     """Refuse grids larger than this at the finest level (memory: ~5 bytes a voxel)."""
+    edge_noise_px: float = 0.0
+    """Standard deviation (pixels) of the masks' outlines about the true silhouettes. Views
+    whose distances at a point lie within this noise of the nearest one are averaged
+    instead of taking the minimum (see `vole_mvs.mvs.hull._agree`). 0 is the exact hull."""
 
 
 @dataclass(frozen=True)
