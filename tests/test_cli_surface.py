@@ -44,3 +44,17 @@ def test_scene_format_ships_with_the_package():
     assert r.returncode == 0 and r.stdout.startswith("# Capture formats")
     assert r.stdout == (ROOT / "docs" / "SCENE_FORMAT.md").read_text()
     assert "any non-zero value is" in r.stdout and "colmap" in r.stdout
+
+
+def test_mask_noise_takes_auto_or_pixels(tmp_path):
+    from vole_mvs.config import build_conf
+    from vole_mvs.errors import InputError
+
+    assert build_conf().hull.edge_noise_px == 0.0  # the exact hull unless asked
+    assert build_conf(mask_noise="auto").hull.edge_noise_px is None
+    assert build_conf(mask_noise="2.5").hull.edge_noise_px == 2.5
+    r = run_vole("reconstruct", tmp_path, "--out", tmp_path / "o", "--mask-noise", "lots")
+    assert r.returncode == InputError.exit_code
+    assert "--mask-noise" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) <= 2
+    assert not (tmp_path / "o").exists()

@@ -106,6 +106,9 @@ def reconstruct(
                                    "(default 5000)"),
     max_pixels: int = typer.Option(None, "--max-pixels", help="most pixels of one image "
                                    "(default 50000000)"),
+    mask_noise: str = typer.Option(None, "--mask-noise", help="masks a few pixels off (a "
+                                   "segmenter's): the hull takes their outline noise, auto "
+                                   "(found from the masks) or PX; fills gaps under ~3x it"),
     max_video_gb: float = typer.Option(None, "--max-video-gb", help="most decoded video of a "
                                        "Stray capture, GB of raw RGB (default 40)"),
     food: str = typer.Option(None, "--food", help="what the items are, for mass and energy: "
@@ -124,7 +127,7 @@ def reconstruct(
                           hamming=hamming, blur=blur, min_frames=min_frames,
                           scale_from=_val(scale_from), square_mm=square_mm, factor=scale,
                           mvs=_val(mvs), max_frames=max_frames, max_pixels=max_pixels,
-                          max_video_gb=max_video_gb)
+                          max_video_gb=max_video_gb, mask_noise=mask_noise)
         with stdout_to_stderr() if as_json else nullcontext():
             report = run(scene, out, conf, fmt=_val(fmt), mask_invert=mask_invert,
                          force=_val(force), quiet=quiet or as_json, console=console,

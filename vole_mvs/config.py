@@ -68,6 +68,8 @@ class ReconstructConf:
     """What a capture may make the run spend (frames, pixels, decoded video), checked first."""
 
 
+MAX_MASK_NOISE_PX = 20.0
+"""Most outline noise --mask-noise takes: beyond it the masks are not a few pixels off."""
 
 PRESETS = {
     "fast": ReconstructConf(preset="fast", sfm=SFM_PRESETS["fast"], view_size=512,
@@ -82,8 +84,8 @@ def build_conf(preset: str = "default", *, method: str | None = None, frame_skip
                hamming: int = 0, blur: float | None = None, min_frames: int = 8,
                scale_from: str = "ar", square_mm: float = 12.0, factor: float = 1.0,
                mvs: str = "builtin", max_frames: int | None = None,
-               max_pixels: int | None = None, max_video_gb: float | None = None
-               ) -> ReconstructConf:
+               max_pixels: int | None = None, max_video_gb: float | None = None,
+               mask_noise: str | None = None) -> ReconstructConf:
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}", fix=f"use one of {', '.join(PRESETS)}")
     conf = PRESETS[preset]
@@ -105,6 +107,8 @@ def build_conf(preset: str = "default", *, method: str | None = None, frame_skip
             raise InputError(f"--{key.replace('_', '-')} must be positive (got {value})",
                              fix="give a positive limit")
         lim = replace(lim, **{key: value})
+    if mask_noise is not None:
+        conf = replace(conf, hull=replace(conf.hull, edge_noise_px=_mask_noise(mask_noise)))
     return replace(
         conf,
         limits=lim,
@@ -113,3 +117,18 @@ def build_conf(preset: str = "default", *, method: str | None = None, frame_skip
         align=replace(conf.align, scale_from=scale_from, square_mm=square_mm, factor=factor),
         mvs=mvs,
     )
+
+
+def _mask_noise(value: str) -> float | None:
+    """--mask-noise: "auto" (found from the masks, None) or the outline noise in pixels."""
+    if value == "auto":
+        return None
+    try:
+        px = float(value)
+    except ValueError:
+        px = -1.0
+    if not 0 <= px <= MAX_MASK_NOISE_PX:
+        raise InputError(f"--mask-noise must be auto or 0–{MAX_MASK_NOISE_PX:g} pixels "
+                         f"(got {value!r})", fix="give --mask-noise auto, or e.g. 2")
+    return px
+

@@ -9,6 +9,10 @@ within the noise instead of taking their minimum; the noise is then the one at w
 hull's projections lie, in the median view, on the masks' outlines (outline offset zero):
 an unbiased hull of zero-mean outline errors does. Exact masks need no noise (their hull's
 offset is already about zero) and get none.
+
+Opt-in (`--mask-noise auto`, `HullSettings.edge_noise_px` None): the averaging fills gaps
+narrower than about three noise widths, and masks whose errors are not zero-mean noise
+(thresholded real photographs) get a noise that fattens the hull.
 """
 
 from __future__ import annotations

@@ -108,10 +108,14 @@ class HullSettings:
     """Default bounds grow by this fraction of their extent on every side."""
     max_voxels: int = 40_000_000
     """Refuse grids larger than this at the finest level (memory: ~5 bytes a voxel)."""
-    edge_noise_px: float = 0.0
+    edge_noise_px: float | None = 0.0
     """Standard deviation (pixels) of the masks' outlines about the true silhouettes. Views
     whose distances at a point lie within this noise of the nearest one are averaged
-    instead of taking the minimum (see `vole_mvs.mvs.hull._agree`). 0 is the exact hull."""
+    instead of taking the minimum (see `vole_mvs.mvs.hull._agree`). 0 is the exact hull;
+    None: the noise the masks show (`vole_mvs.mvs.hull_noise`, `--mask-noise auto`). Not the
+    default: averaging fills gaps narrower than ~3 noise widths, and on real photographs
+    with thresholded masks (the templeRing's) the noise found took the hull from 111 to
+    271 mL and its extents 3 % past the published box."""
 
 
 @dataclass(frozen=True)

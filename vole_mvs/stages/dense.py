@@ -30,7 +30,7 @@ from ..mvs.contact import (
 )
 from ..mvs.densify import DenseCloud, densify
 from ..mvs.floor import SeenFloor, floor_warning, seen_floor
-from ..mvs.hull import HullResult
+from ..mvs.hull import HullResult, carve_visual_hull
 from ..mvs.hull_noise import noisy_hull
 from ..mvs.point_labels import mask_labels
 from ..mvs.support import Plane, fit_support_plane
@@ -181,7 +181,8 @@ def main(masks: MasksResult, scale: ScaleResult, ws: Workspace, conf: Reconstruc
 
 def _hulls(masks: MasksResult, plane: Plane | None, conf: ReconstructConf
            ) -> dict[int, HullResult]:
-    return {k: noisy_hull(masks.views, label=k, plane=plane, settings=conf.hull)
+    carve = noisy_hull if conf.hull.edge_noise_px is None else carve_visual_hull
+    return {k: carve(masks.views, label=k, plane=plane, settings=conf.hull)
             for k in range(1, masks.n_items + 1)}
 
 
