@@ -131,4 +131,3 @@ def _mask_noise(value: str) -> float | None:
         raise InputError(f"--mask-noise must be auto or 0–{MAX_MASK_NOISE_PX:g} pixels "
                          f"(got {value!r})", fix="give --mask-noise auto, or e.g. 2")
     return px
-
