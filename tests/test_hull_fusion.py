@@ -7,7 +7,7 @@ import trimesh
 from vole_mvs.mvs.hull_fusion import SeenPoints, fuse
 from vole_mvs.mvs.settings import FusionSettings
 from vole_mvs.mvs.support import Plane
-from vole_mvs.mvs.voxels import Grid, occupancy, surface
+from vole_mvs.mvs.voxels import Grid, coarse_surface, occupancy, surface
 
 
 def _unseen(points):
@@ -76,6 +76,38 @@ def test_underside_band_comes_from_the_hull():
     # nothing is added above the equator: the hull's top is left to the cut
     assert volume_above(r.mesh, CUT + 0.002) == pytest.approx(
         volume_above(gc, CUT + 0.002), rel=0.01)
+
+
+def test_coarse_surface_keeps_the_volume_of_flat_and_round_items():
+    """Meshing at twice the voxel size: a quarter of the faces, closed, and the volume of
+    the fine mesh; a flat item's faces stay put (sampling every second voxel of the blurred
+    grid instead measured +3.2 % against the fine mesh on the slab, coarse −0.3 %)."""
+    slab = trimesh.creation.box([0.08, 0.01, 0.08])  # a cookie, faces along the grid
+    for solid in (slab, standing_ball()):
+        grid = Grid.around(*solid.bounds, 0.0006)
+        occ = occupancy(solid, grid)
+        fine, coarse = surface(occ, grid), coarse_surface(occ, grid)
+        assert coarse.is_watertight and coarse.is_winding_consistent
+        assert len(coarse.faces) < 0.3 * len(fine.faces)
+        assert coarse.volume == pytest.approx(fine.volume, rel=0.004)
+
+
+def test_a_mesh_over_the_face_budget_is_meshed_coarser():
+    """Over the refinement's face budget the fused grid is meshed at twice the voxel size:
+    a quarter of the faces, closed, and the volume of the full-resolution mesh."""
+    true = standing_ball()
+    gc = chord_cut(true)
+    food = true.vertices[true.vertices[:, 1] >= CUT]
+    full = fuse(gc, true, [], plane(), food, _unseen(food))
+    half = fuse(gc, true, [], plane(), food, _unseen(food),
+                max_faces=len(full.mesh.faces) - 1)
+    assert "half_resolution_mesh" not in full.stats and half.stats["half_resolution_mesh"]
+    assert half.mesh.is_watertight
+    assert len(half.mesh.faces) < 0.3 * len(full.mesh.faces)
+    assert half.mesh.volume == pytest.approx(full.mesh.volume, rel=0.003)
+    assert half.added_ml == full.added_ml  # the same voxels: only the meshing differs
+    same = fuse(gc, true, [], plane(), food, _unseen(food), max_faces=len(full.mesh.faces))
+    assert len(same.mesh.faces) == len(full.mesh.faces)
 
 
 def test_unsupported_cut_outside_the_hull_is_removed():

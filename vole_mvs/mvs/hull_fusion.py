@@ -30,7 +30,11 @@ Fusing lowers the dev suite's volume error from that of the graph cut alone (MAP
 underside-only. The figures per scene are in benchmarks/README.md (design notes).
 
 The fused grid is meshed by marching cubes (−0.03 to −0.15 % volume on true meshes at
-0.5–0.75 mm voxels) and then refined like the cut's mesh.
+0.5–0.75 mm voxels) and then refined like the cut's mesh. Where that mesh would exceed the
+refinement's face budget, the grid is meshed at twice the voxel size instead
+(`voxels.coarse_surface`): simplifying ~600k faces to 200k takes pymeshlab about 15 s, the
+coarser marching a fraction of a second, and an item that large has curvature radii of
+centimetres, over which the coarser mesh keeps the volume within ~0.1 %.
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ from vole_mvs.errors import ReconstructionError
 from vole_mvs.mvs.settings import FusionSettings
 from vole_mvs.mvs.support import Plane
 from vole_mvs.mvs.views import View
-from vole_mvs.mvs.voxels import Grid, occupancy, surface
+from vole_mvs.mvs.voxels import Grid, coarse_surface, occupancy, surface
 
 
 @dataclass
@@ -136,12 +140,14 @@ class SeenPoints:
 
 def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: Plane | None,
          food_points: np.ndarray, seen: SeenPoints,
-         settings: FusionSettings | None = None) -> FusionResult:
+         settings: FusionSettings | None = None,
+         max_faces: int | None = None) -> FusionResult:
     """Fuse the closed graph-cut mesh ``gc`` with the closed visual ``hull`` of the same item.
 
     ``food_points``: the points the cut was made from (its support: this item's dense points,
     or an external mesher's own); ``seen``: every dense point with its visibility. Without a
-    ``plane`` nothing is under the food and only the removal applies.
+    ``plane`` nothing is under the food and only the removal applies. ``max_faces``: the
+    refinement's face budget, which the fused mesh is made to fit where it can.
     """
     st = settings or FusionSettings()
     t0 = time.perf_counter()
@@ -162,10 +168,12 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
         # Under the cut's surface (the plane is near-horizontal in the AR world, +y up)...
         below_cut = np.flip(np.logical_or.accumulate(np.flip(in_gc, 1), axis=1), 1)
         under = below_cut.ravel()[cand]
-        # ...where the hull faces the table.
+        # ...where the hull faces the table (asked of those under the cut only: a flat
+        # item's loose hull puts a million voxels above it).
+        iu = np.flatnonzero(under)
         hn = hull.vertex_normals @ plane.normal
-        under &= hn[cKDTree(hull.vertices).query(Xc)[1]] < st.underside_cos
-        under &= plane.signed_distance(Xc) > st.underside_min_height_m
+        faces_table = hn[cKDTree(hull.vertices).query(Xc[iu])[1]] < st.underside_cos
+        under[iu] = faces_table & (plane.signed_distance(Xc[iu]) > st.underside_min_height_m)
     look = np.flatnonzero(~under)
     if not st.fill_seen:
         free[look] = True
@@ -199,5 +207,9 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
         raise ReconstructionError("nothing of the graph-cut mesh is left inside the hull",
                                   fix="check the masks against the images")
     mesh = surface(occ, grid)
+    if max_faces is not None and len(mesh.faces) > max_faces:
+        # a quarter of the faces at once, instead of the refinement's slow simplification
+        mesh = coarse_surface(occ, grid)
+        stats["half_resolution_mesh"] = True
     stats["seconds"] = round(time.perf_counter() - t0, 2)
     return FusionResult(mesh, round(added, 3), round(removed, 3), stats)

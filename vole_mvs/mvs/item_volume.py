@@ -156,7 +156,8 @@ def _fused(ev: ItemEvidence, gc: VolumeResult, s: VolumeSettings, warnings: list
     t0 = time.perf_counter()
     try:
         seen = SeenPoints(cloud.points, cloud.normals, cloud.vis_offsets, cloud.vis_indices)
-        fr = fuse(gc.mesh, ev.hull.mesh, ev.views, ev.plane, support, seen, s.fusion)
+        fr = fuse(gc.mesh, ev.hull.mesh, ev.views, ev.plane, support, seen, s.fusion,
+                  s.refine.target_faces)
         res, log = refined(fr.mesh, s.refine, warnings, f"item {k}: the refined fused mesh")
     except ReconstructionError as e:
         warnings.append(f"item {k}: fusing the graph cut with the hull failed ({e.message}); "

@@ -124,8 +124,9 @@ class FusionSettings:
 
     voxel_m: float = 0.0006
     """Voxel edge (metres) of the fusion grid; coarsened to keep ``max_cells`` on the longest
-    side. Marching cubes then gives a mesh under the refinement's face budget for a food of
-    up to ~300 mL, so it is not simplified again."""
+    side. Marching cubes then gives a mesh under the refinement's face budget for a compact
+    food of up to ~300 mL; a larger or more intricate one is meshed at twice the voxel size
+    (`hull_fusion.fuse`'s ``max_faces``) rather than simplified."""
     max_cells: int = 256
     """Most voxels along the longest side of the food's box."""
     carve_margin_m: float = 0.002

@@ -94,3 +94,21 @@ def surface(occ: np.ndarray, grid: Grid, smooth_voxels: float = 0.7) -> trimesh.
     so the surface passes between voxel centres instead of along a staircase)."""
     field = ndimage.gaussian_filter(np.pad(occ, 2).astype(np.float32), smooth_voxels)
     return level_set_mesh(field, 0.5, grid.h, grid.origin - 2 * grid.h)
+
+
+def coarse_surface(occ: np.ndarray, grid: Grid, smooth_voxels: float = 0.7) -> trimesh.Trimesh:
+    """Closed mesh of a bool grid at twice its voxel size, for a quarter of the faces.
+
+    Marching cubes of the occupied fraction of each 2×2×2 block: the block mean keeps the
+    grid's volume, so a flat face (a cookie's top) stays where it was; sampling the blurred
+    fine grid at every second voxel instead shifts such a face by up to half a voxel. The
+    fractions are blurred as `surface` blurs (``smooth_voxels`` fine voxels), which also
+    keeps samples off the level: eighths land on 0.5 exactly and make slivers there.
+    """
+    o = np.pad(occ, [(2, 2 + n % 2) for n in occ.shape]).astype(np.float32)
+    a, b, c = (n // 2 for n in o.shape)
+    frac = o.reshape(a, 2, b, 2, c, 2).mean(axis=(1, 3, 5))
+    field = ndimage.gaussian_filter(np.pad(frac, 1), 0.5 * smooth_voxels)
+    # block (i, j, k) is centred on fine voxel 2 (i, j, k) + 0.5 of the grid padded by 2,
+    # and the block grid is padded by one block more
+    return level_set_mesh(field, 0.5, 2 * grid.h, grid.origin - 3.5 * grid.h)
