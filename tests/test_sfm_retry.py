@@ -30,5 +30,8 @@ def test_contradicted_model_is_mapped_again_in_full(good_run, tmp_path, monkeypa
     assert report["settings"]["sfm"]["fast_ba"] is False
     sfm_dirs = sorted(p.name for p in out.glob("sfm-*"))
     assert len(sfm_dirs) == 2, sfm_dirs  # the fast model is kept beside the full one
+    # mapped again from the fast model's features and verified matches
+    assert report["sfm"]["matches_from"] == good_run.report["stages"]["sfm"]
+    assert "extract" not in report["sfm"]["seconds"]
     assert report["images_registered"] == report["images_total"]
     assert abs(report["volume_ml"] - good_run.report["volume_ml"]) < 0.05 * report["volume_ml"]

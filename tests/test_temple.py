@@ -80,3 +80,14 @@ def test_native_and_transforms_agree(temple):
     v = {k: run["report"]["volume_ml"] for k, run in temple["runs"].items()}
     print("temple volumes (mL):", v)
     assert abs(v["transforms"] / v["native"] - 1) <= VOLUME_TOLERANCE, v
+
+
+def test_a_focal_length_put_back_maps_the_same_matches_again(temple):
+    """Bundle adjustment drifts the temple's calibrated fx by 5-9 %, so the model is mapped
+    again with the given focal length held, from the first run's features and verified
+    matches: no second extraction or matching."""
+    for layout, run in temple["runs"].items():
+        r = run["report"]
+        assert any("mapped again with them fixed" in w for w in r["warnings"]), layout
+        assert r["sfm"]["matches_from"], layout
+        assert "extract" not in r["sfm"]["seconds"] and "map" in r["sfm"]["seconds"], layout

@@ -134,7 +134,8 @@ def _sfm_and_scale(scene, ws: Workspace, conf: ReconstructConf, st: Stages,
     if why:
         warnings.append(why)
         with st.stage("sfm", "again, focal length fixed"):
-            sfm_res = sfm.main(scene, ws, conf.sfm, preset=conf.preset, progress=st.note)
+            sfm_res = sfm.main(scene, ws, conf.sfm, preset=conf.preset, progress=st.note,
+                               matches_from=sfm_res.folder)
     sfm_res = replace(sfm_res, info={**sfm_res.info, "ladder": ladder})
     try:
         with st.stage("scale", conf.align.scale_from):
@@ -146,7 +147,8 @@ def _sfm_and_scale(scene, ws: Workspace, conf: ReconstructConf, st: Stages,
                         "mapped again with COLMAP's full bundle adjustment")
     conf = replace(conf, sfm=replace(conf.sfm, fast_ba=False))
     with st.stage("sfm", "again, full bundle adjustment"):
-        sfm_res = sfm.main(scene, ws, conf.sfm, preset=conf.preset, progress=st.note)
+        sfm_res = sfm.main(scene, ws, conf.sfm, preset=conf.preset, progress=st.note,
+                           matches_from=sfm_res.folder)
     sfm_res = replace(sfm_res, info={**sfm_res.info, "ladder": ladder})
     with st.stage("scale", conf.align.scale_from):
         return conf, sfm_res, scale.main(sfm_res, scene, ws, conf.align)

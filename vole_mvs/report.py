@@ -82,7 +82,8 @@ def build_report(r: RunResults, ws: Workspace) -> dict:
         "mesh_faces": int(sum(len(m.faces) for m in mesh.meshes)),
         "mask_source": masks.source, "mask_info": masks.info, "frames": frames,
         "sfm": {k: info[k] for k in ("keypoints_per_image", "pairs_matched",
-                                      "pairs_verified", "seconds", "ladder") if k in info},
+                                      "pairs_verified", "seconds", "matches_from", "ladder")
+                if k in info},
         "support_plane": dense.info["plane"], "refine_log": mesh.refine_log,
         "alternatives": mesh.alternatives, "mask_agreement": dense.info["mask_agreement"],
         "stages": {res.folder.name.split("-")[0]: res.folder.name

@@ -80,7 +80,9 @@ class Report(_Model):
     mask_source: str = Field(description="given | generated")
     mask_info: dict[str, Any] = Field(description="how generated masks were made")
     frames: dict[str, Any] = Field(description="frame selection: kept, dropped and why")
-    sfm: dict[str, Any] = Field(description="keypoints, matched and verified pairs, seconds")
+    sfm: dict[str, Any] = Field(description="keypoints, matched and verified pairs, seconds, "
+                                "the sfm folder whose matches were mapped again "
+                                "(matches_from), the ladder's rungs")
     support_plane: dict[str, Any] | None = Field(
         description="the surface the food stands on: normal, offset (m), inliers, rms_mm")
     refine_log: dict[str, Any] = Field(description="per item: mesh refinement steps")

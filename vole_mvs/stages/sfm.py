@@ -6,6 +6,7 @@ binary model in SfM units) and ``done.json``.
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,28 +71,38 @@ class _Steps:
 
 
 def main(scene: Scene, ws: Workspace, conf: SfmConf, *, preset: str = "default",
-         progress=None) -> SfmResult:
-    """Run (or reuse) the sparse reconstruction of `scene`'s frames."""
+         progress=None, matches_from: Path | None = None) -> SfmResult:
+    """Run (or reuse) the sparse reconstruction of `scene`'s frames.
+
+    ``matches_from``: a finished sfm stage folder whose database (features and verified
+    matches) is mapped again instead of extracting and matching anew; for settings that
+    differ from that folder's in the mapping only (a focal length held, a fuller bundle
+    adjustment)."""
     images = sfm.image_set(scene)
     if scene.sparse_model is not None:  # the capture brings its model: nothing is run
         out = import_model(scene, ws, preset=preset, min_registered=MIN_REGISTERED)
         return SfmResult(out, images.names, ws.read_done(out))
     out = ws.stage_dir("sfm", folder_name(preset, conf, scene))
     if not ws.is_done(out):
-        _reconstruct(scene, images, ws, conf, preset, out, progress)
+        _reconstruct(scene, images, ws, conf, preset, out, progress, matches_from)
     return SfmResult(out, images.names, ws.read_done(out))
 
 
 def _reconstruct(scene: Scene, images, ws: Workspace, conf: SfmConf, preset: str, out: Path,
-                 progress) -> None:
+                 progress, matches_from: Path | None) -> None:
     tmp = ws.begin(out)
     db = tmp / "database.db"
     step = _Steps(progress)
-    step("database", lambda: sfm.prepare_database(scene, images, db))
-    step("extract", lambda: sfm.extract_features(db, images, conf, ws.log("feature_extractor")))
-    if progress:
-        progress("match")
-    step.seconds.update(sfm.match_features(db, images, scene, conf, tmp, ws.log("matcher")))
+    if matches_from is not None:
+        step("database", lambda: shutil.copyfile(matches_from / "database.db", db))
+    else:
+        step("database", lambda: sfm.prepare_database(scene, images, db))
+        step("extract", lambda: sfm.extract_features(db, images, conf,
+                                                     ws.log("feature_extractor")))
+        if progress:
+            progress("match")
+        step.seconds.update(sfm.match_features(db, images, scene, conf, tmp,
+                                               ws.log("matcher")))
     stats = sfm.check_features(db, len(images.names))
     model = step("map", lambda: sfm.map_model(db, images, conf, tmp / "sparse",
                                               ws.log("mapper")))
@@ -105,6 +116,7 @@ def _reconstruct(scene: Scene, images, ws: Workspace, conf: SfmConf, preset: str
             f"COLMAP registered only {n_reg} of {len(images.names)} images", path=tmp / "model",
             fix="capture a slower orbit with more overlap and texture around the food")
     info = {"stage": "sfm", "preset": preset, "conf": conf, "image_root": str(images.root),
+            "matches_from": None if matches_from is None else matches_from.name,
             "images_total": len(images.names), "images_registered": n_reg,
             "points_sparse": int(len(sm.points)), "seconds": step.seconds,
             "colmap": colmap_info().version, **stats}
