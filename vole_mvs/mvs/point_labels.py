@@ -35,6 +35,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -90,8 +91,17 @@ def _grown(mask: np.ndarray, px: int) -> np.ndarray:
     background = crop == 0
     if not background.any():
         return mask
-    dist, (ri, ci) = ndimage.distance_transform_edt(background, return_indices=True)
     out = mask.copy()
+    one = crop.max()
+    if np.all((crop == 0) | (crop == one)):
+        # one item: "within px of it" is a dilation by the disk of radius px (the same
+        # pixels as the distance transform's, at a fraction of its cost)
+        r = np.arange(-px, px + 1)
+        disk = (r[:, None] ** 2 + r[None, :] ** 2 <= px * px).astype(np.uint8)
+        near = cv2.dilate((~background).astype(np.uint8), disk) > 0
+        out[y0:y1, x0:x1] = np.where(background & near, one, crop)
+        return out
+    dist, (ri, ci) = ndimage.distance_transform_edt(background, return_indices=True)
     out[y0:y1, x0:x1] = np.where(background & (dist <= px), crop[ri, ci], crop)
     return out
 
@@ -137,12 +147,18 @@ def mask_vote_stats(
         for idx, lab, near in ex.map(look, masked):
             seen[idx] += 1
             hit = lab > 0
-            # Each point appears once per view, so plain fancy-index += is exact here.
-            inside[idx[hit], lut[lab[hit]]] += 1
+            _count(inside, idx[hit], lut[lab[hit]])
             if near is not None:
                 edge = ~hit & (near > 0)
-                abstain[idx[edge], lut[near[edge]]] += 1
+                _count(abstain, idx[edge], lut[near[edge]])
     return MaskVotes(labels=labels, seen=seen, inside=inside, abstain=abstain)
+
+
+def _count(counts: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> None:
+    """counts[rows, cols] += 1 (each row once per view), by one bincount over the flat
+    index: several times faster than fancy-index += on a 2-D array."""
+    flat = np.bincount(rows * counts.shape[1] + cols, minlength=counts.size)
+    counts += flat.reshape(counts.shape).astype(counts.dtype)
 
 
 def _view_votes(view: View, *, X: np.ndarray, finite: np.ndarray, dilate_px: int,
