@@ -210,3 +210,22 @@ def test_bad_arguments(scene):
         mask_labels(ball, vs, rule="most")
     with pytest.raises(ValueError):
         mask_labels(ball, vs, min_fraction=0.0)
+
+
+@pytest.mark.parametrize("px", [1, 3, 5])
+def test_grown_mask_is_every_pixel_within_px_of_an_item(px):
+    """One item is grown by a disk dilation, several by the distance transform: both give
+    every background pixel within px (Euclidean) of an item that item's label."""
+    from scipy import ndimage
+
+    from vole_mvs.mvs.point_labels import _grown
+
+    rng = np.random.default_rng(px)
+    blobs = ndimage.gaussian_filter(rng.random((120, 160)), 6)
+    one = np.where(blobs > 0.52, 255, 0).astype(np.uint8)
+    two = one.copy()
+    two[:, 80:][two[:, 80:] > 0] = 7  # a second item on the right half
+    for mask in (one, two):
+        dist, (ri, ci) = ndimage.distance_transform_edt(mask == 0, return_indices=True)
+        want = np.where((mask == 0) & (dist <= px), mask[ri, ci], mask)
+        assert np.array_equal(_grown(mask, px), want)
