@@ -99,13 +99,13 @@ def test_a_mesh_over_the_face_budget_is_meshed_coarser():
     gc = chord_cut(true)
     food = true.vertices[true.vertices[:, 1] >= CUT]
     full = fuse(gc, true, [], plane(), food, _unseen(food))
-    half = fuse(gc, true, [], plane(), food, _unseen(food),
+    coarse = fuse(gc, true, [], plane(), food, _unseen(food),
                 max_faces=len(full.mesh.faces) - 1)
-    assert "half_resolution_mesh" not in full.stats and half.stats["half_resolution_mesh"]
-    assert half.mesh.is_watertight
-    assert len(half.mesh.faces) < 0.3 * len(full.mesh.faces)
-    assert half.mesh.volume == pytest.approx(full.mesh.volume, rel=0.003)
-    assert half.added_ml == full.added_ml  # the same voxels: only the meshing differs
+    assert "coarse_mesh" not in full.stats and coarse.stats["coarse_mesh"]
+    assert coarse.mesh.is_watertight
+    assert len(coarse.mesh.faces) < 0.3 * len(full.mesh.faces)
+    assert coarse.mesh.volume == pytest.approx(full.mesh.volume, rel=0.003)
+    assert coarse.added_ml == full.added_ml  # the same voxels: only the meshing differs
     same = fuse(gc, true, [], plane(), food, _unseen(food), max_faces=len(full.mesh.faces))
     assert len(same.mesh.faces) == len(full.mesh.faces)
 

@@ -210,6 +210,6 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
     if max_faces is not None and len(mesh.faces) > max_faces:
         # a quarter of the faces at once, instead of the refinement's slow simplification
         mesh = coarse_surface(occ, grid)
-        stats["half_resolution_mesh"] = True
+        stats["coarse_mesh"] = True
     stats["seconds"] = round(time.perf_counter() - t0, 2)
     return FusionResult(mesh, round(added, 3), round(removed, 3), stats)
