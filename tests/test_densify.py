@@ -104,6 +104,18 @@ def test_low_texture_still_accurate() -> None:
     assert _coverage(sc, cl) >= 0.9
 
 
+def test_region_windows_keep_accuracy_and_coverage() -> None:
+    """Region windows on (opt-in): the weak-texture sphere's points stay as accurate and as
+    complete, on the coarse level (forced on these small views) and at full resolution."""
+    sc = make_scene(n_views=16, width=320, height=240, contrast=0.15, noise_sigma=2.0, seed=3)
+    for coarse in (True, False):
+        st = dataclasses.replace(SETTINGS, region_window=True, coarse_to_fine=coarse,
+                                 coarse_min_size=120)
+        cl = densify(sc.views, bounds=sc.bounds, settings=st)
+        _check_accuracy(sc, cl, median_mm=0.7, p90_mm=2.0, outlier_frac=0.03)
+        assert _coverage(sc, cl) >= 0.8
+
+
 def test_without_masks_and_coarse_to_fine() -> None:
     # Small views would normally skip the coarse level; force it to exercise that path.
     sc = make_scene(n_views=12, width=224, height=168, with_masks=False, seed=5)

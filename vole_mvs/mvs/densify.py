@@ -35,7 +35,7 @@ from vole_mvs.errors import InputError, ReconstructionError
 from vole_mvs.mvs.raster import ellipse
 from vole_mvs.mvs.settings import DenseSettings
 from vole_mvs.mvs.views import View
-from vole_mvs.mvs.zncc import BoxMean, zncc
+from vole_mvs.mvs.zncc import BoxMean, PlainWindow, RegionWindow
 
 Progress = Callable[[int, int], None]
 
@@ -329,6 +329,23 @@ def _coverage(H: np.ndarray, nb_shape: tuple[int, int], cw: int, ch: int) -> np.
     return m
 
 
+MIN_REGION_SHARE = 1 / 3
+"""Fewest window pixels (fraction) on the centre's side of a mask's outline for a pixel to be
+matched with region windows: a sliver of a few pixels correlates by chance."""
+
+
+def _sweep_window(ref: _Frame, crop: tuple[int, int, int, int], s: DenseSettings
+                  ) -> PlainWindow | RegionWindow:
+    """The sweep's ZNCC window on the reference crop: split at the mask's outline when
+    `s.region_window` and there is a mask."""
+    y0, y1, x0, x1 = crop
+    g = np.ascontiguousarray(ref.grey[y0:y1, x0:x1])
+    box = BoxMean(s.window)
+    if ref.labels is None or not s.region_window:
+        return PlainWindow(g, box)
+    return RegionWindow(g, ref.labels[y0:y1, x0:x1] > 0, box, MIN_REGION_SHARE)
+
+
 def _sweep(ref: _Frame, nbs: list[_Frame], s: DenseSettings, num_depths: int, min_texture: float,
            min_zncc: float) -> tuple[np.ndarray, np.ndarray, float]:
     """Plane-sweep depth and ZNCC for `ref`'s ROI (NaN where rejected), and the plane step in
@@ -345,13 +362,8 @@ def _sweep(ref: _Frame, nbs: list[_Frame], s: DenseSettings, num_depths: int, mi
     y0, y1 = max(ys.min() - r, 0), min(ys.max() + r + 1, h)
     x0, x1 = max(xs.min() - r, 0), min(xs.max() + r + 1, w)
     ch, cw = y1 - y0, x1 - x0
-    box = BoxMean(s.window)
-    g = np.ascontiguousarray(ref.grey[y0:y1, x0:x1])
-    mr = box.mean(g)
-    var_r = np.maximum(box.mean(g * g) - mr * mr, 0)
-    sr = np.sqrt(var_r)
-    inv_sr = (1.0 / np.maximum(sr, 1e-4)).astype(np.float32)
-    roi = ref.roi[y0:y1, x0:x1] & (sr * 255 >= min_texture)
+    win = _sweep_window(ref, (y0, y1, x0, x1), s)
+    roi = ref.roi[y0:y1, x0:x1] & (win.sr * 255 >= min_texture) & win.ok
 
     T = np.array([[1.0, 0, x0], [0, 1.0, y0], [0, 0, 1.0]])
     base = []  # per neighbour: H(d) = A + B / d
@@ -369,7 +381,7 @@ def _sweep(ref: _Frame, nbs: list[_Frame], s: DenseSettings, num_depths: int, mi
             H = A + B * rd
             warped = cv2.warpPerspective(nb.grey, H, (cw, ch), flags=flags,
                                          borderMode=cv2.BORDER_REPLICATE)
-            ncc = zncc(g, mr, inv_sr, warped, box)
+            ncc = win.zncc(warped)
             cv2.max(ncc, 0.0, dst=ncc)
             cover = _coverage(H, nb.shape, cw, ch)
             if cover is not None:
@@ -418,10 +430,9 @@ def _refine(ref: _Frame, nbs: list[_Frame], depth: np.ndarray, step0: float, ite
     y0, y1 = max(ys.min() - r, 0), min(ys.max() + r + 1, h)
     x0, x1 = max(xs.min() - r, 0), min(xs.max() + r + 1, w)
     box = BoxMean(s.window)
-    g = np.ascontiguousarray(ref.grey[y0:y1, x0:x1])
-    mr = box.mean(g)
-    sr = np.sqrt(np.maximum(box.mean(g * g) - mr * mr, 0))
-    inv_sr = (1.0 / np.maximum(sr, 1e-4)).astype(np.float32)
+    # never split here: this window follows the surface already (splitting it as well as
+    # the sweep's measured worse than the sweep's alone)
+    win = PlainWindow(np.ascontiguousarray(ref.grey[y0:y1, x0:x1]), box)
     vc = valid[y0:y1, x0:x1]
     rho = np.where(vc, 1.0 / depth[y0:y1, x0:x1], 0).astype(np.float32)
     # Holes inside the window would drag the sampled surface; fill them from valid neighbours.
@@ -455,7 +466,7 @@ def _refine(ref: _Frame, nbs: list[_Frame], depth: np.ndarray, step0: float, ite
                                    borderMode=cv2.BORDER_REPLICATE)
                 nh, nw = nb.shape
                 inside = (hz > 0) & (mx >= 0) & (mx <= nw - 1) & (my >= 0) & (my <= nh - 1)
-                ncc = zncc(g, mr, inv_sr, warped, box)
+                ncc = win.zncc(warped)
                 cv2.max(ncc, 0.0, dst=ncc)
                 ncc *= inside
                 sims.append(ncc)
@@ -474,7 +485,7 @@ def _refine(ref: _Frame, nbs: list[_Frame], depth: np.ndarray, step0: float, ite
         delta = (offsets[idx] + off * 0.5) * step  # offsets are 0.5 apart
         rho = (rho + delta).astype(np.float32)
         c_ok = c0
-    keep = vc & (1 - c_ok >= s.min_zncc) & (rho > 0) & (sr * 255 >= s.min_texture)
+    keep = vc & (1 - c_ok >= s.min_zncc) & (rho > 0) & (win.sr * 255 >= s.min_texture)
     sub = np.full(rho.shape, np.nan, np.float32)
     sub[keep] = 1.0 / rho[keep]
     out = np.full((h, w), np.nan, np.float32)
@@ -496,7 +507,9 @@ def _half(f: _Frame) -> _Frame:
     K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
     grey = cv2.resize(f.grey, (hw, hh), interpolation=cv2.INTER_AREA)
     roi = cv2.resize(f.roi.astype(np.uint8), (hw, hh), interpolation=cv2.INTER_AREA) > 0
-    return _Frame(f.index, K, np.linalg.inv(K), f.R, f.t, f.center, grey, f.rgb, None, roi,
+    labels = (None if f.labels is None
+              else cv2.resize(f.labels, (hw, hh), interpolation=cv2.INTER_NEAREST))
+    return _Frame(f.index, K, np.linalg.inv(K), f.R, f.t, f.center, grey, f.rgb, labels, roi,
                   f.near, f.far)
 
 

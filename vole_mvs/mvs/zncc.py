@@ -6,6 +6,8 @@ Two flavours, kept apart on purpose; each caller's thresholds were measured with
   reference). The reference's window mean and inverse deviation are computed once by the
   caller; means use a separable kernel (~1.5x faster than cv2.boxFilter) with a
   reflecting border; only the neighbour's variance is floored.
+- `PlainWindow` / `RegionWindow`: the same statistic bound to one reference crop; the
+  region flavour leaves out the window pixels on the other side of a mask's outline.
 - `Window`: the automatic masks' sweep, which also needs the neighbour's window variance
   (to gate untextured pixels) and floors the product of both variances; means use
   cv2.boxFilter's default border (reflect-101). Same statistic away from the border and the
@@ -59,3 +61,69 @@ class Window:
         vb = self._mean(b * b) - mb * mb
         z = (self._mean(self.a * b) - self.ma * mb) / np.sqrt(np.maximum(self.va * vb, 1e-6))
         return z, vb
+
+
+class PlainWindow:
+    """`zncc` against a fixed reference crop, with the interface of `RegionWindow`."""
+
+    def __init__(self, ref: np.ndarray, box: BoxMean):
+        self.ref, self.box = ref, box
+        self.mr = box.mean(ref)
+        self.sr = np.sqrt(np.maximum(box.mean(ref * ref) - self.mr * self.mr, 0))
+        self.inv_sr = (1.0 / np.maximum(self.sr, 1e-4)).astype(np.float32)
+        self.ok = np.ones(ref.shape, bool)
+
+    def zncc(self, img: np.ndarray) -> np.ndarray:
+        """ZNCC of `img` (same crop shape) against the reference."""
+        return zncc(self.ref, self.mr, self.inv_sr, img, self.box)
+
+
+class RegionWindow:
+    """ZNCC over only those window pixels that share the centre pixel's region.
+
+    At a mask's outline a plain window mixes two surfaces at different depths; when the
+    other one (a textured table) has the stronger texture it decides the match, and a weakly
+    textured food's outline takes the table's depth. Here each pixel's window keeps the
+    pixels of its own side of the mask: the food's pixels match on the food's texture alone,
+    the table's on the table's. Away from the outline it is the plain ZNCC.
+    """
+
+    def __init__(self, ref: np.ndarray, region: np.ndarray, box: BoxMean, min_share: float):
+        """`ref`: float32 crop; `region`: bool, the mask of the crop; `min_share`: fewest
+        pixels of the window's own region (fraction) for a pixel to be matched at all."""
+        c = region.astype(np.float32)
+        self.box = box
+        self.w = c
+        # own-region window mean of x: (a·mean(w x) + b·mean(x)) / share, for either side
+        self.a = 2.0 * c - 1.0
+        self.b = 1.0 - c
+        share = self._side(box.mean(c), None)
+        self.ok = share >= min_share
+        self.inv_share = (1.0 / np.maximum(share, 1e-3)).astype(np.float32)
+        self.ref = ref
+        self.wref = c * ref
+        self.mr = self._side(box.mean(self.wref), box.mean(ref)) * self.inv_share
+        m2 = self._side(box.mean(self.wref * ref), box.mean(ref * ref)) * self.inv_share
+        self.sr = np.sqrt(np.maximum(m2 - self.mr * self.mr, 0.0))
+        self.inv_sr = (1.0 / np.maximum(self.sr, 1e-4)).astype(np.float32)
+
+    def _side(self, mean_w: np.ndarray, mean_all: np.ndarray | None) -> np.ndarray:
+        out = cv2.multiply(mean_w, self.a)
+        if mean_all is None:
+            return cv2.add(out, self.b)
+        return cv2.add(out, cv2.multiply(mean_all, self.b))
+
+    def zncc(self, img: np.ndarray) -> np.ndarray:
+        """ZNCC of `img` (same crop shape) against the reference."""
+        box = self.box
+        wimg = cv2.multiply(img, self.w)
+        mn = self._side(box.mean(wimg), box.mean(img)) * self.inv_share
+        m2 = self._side(box.mean(cv2.multiply(wimg, img)), box.mean(cv2.multiply(img, img)))
+        mrn = self._side(box.mean(cv2.multiply(self.wref, img)),
+                         box.mean(cv2.multiply(self.ref, img)))
+        var = cv2.subtract(cv2.multiply(m2, self.inv_share), cv2.multiply(mn, mn))
+        cv2.max(var, 1e-7, dst=var)
+        cov = cv2.subtract(cv2.multiply(mrn, self.inv_share), cv2.multiply(self.mr, mn))
+        ncc = cv2.multiply(cov, self.inv_sr)
+        cv2.divide(ncc, cv2.sqrt(var), dst=ncc)
+        return ncc
