@@ -3,11 +3,11 @@
 Two flavours, kept apart on purpose; each caller's thresholds were measured with its own:
 
 - `BoxMean` + `zncc`: the dense stage's hot loop (every plane × neighbour of every
-  reference). The reference's window mean and inverse deviation are computed once by the
-  caller; means use a separable kernel (~1.5x faster than cv2.boxFilter) with a
-  reflecting border; only the neighbour's variance is floored.
-- `PlainWindow` / `RegionWindow`: the same statistic bound to one reference crop; the
-  region flavour leaves out the window pixels on the other side of a mask's outline.
+  reference). The reference's window mean and inverse deviation are computed once, by
+  `PlainWindow` (which binds them to one reference crop); means use a separable kernel
+  (~1.5x faster than cv2.boxFilter) with a reflecting border; only the neighbour's
+  variance is floored. `RegionWindow` is the same statistic over the window pixels on the
+  centre's side of a mask's outline.
 - `Window`: the automatic masks' sweep, which also needs the neighbour's window variance
   (to gate untextured pixels) and floors the product of both variances; means use
   cv2.boxFilter's default border (reflect-101). Same statistic away from the border and the
