@@ -51,7 +51,7 @@ def temple(tmp_path_factory) -> dict:
         p = run_vole("reconstruct", scene, "--out", out, "--json", "--preset", PRESET,
                      "--method", METHOD)
         assert p.returncode == 0, f"{layout}: {p.stderr[-2000:]}"
-        runs[layout] = {"report": json.loads(p.stdout),
+        runs[layout] = {"report": json.loads(p.stdout), "out": out,
                         "bounds": trimesh.load(out / "mesh.ply").bounds}
     meta = json.loads((scenes["native"] / "scene.json").read_text())
     box = np.array(meta["bbox_m"])
@@ -91,3 +91,15 @@ def test_a_focal_length_put_back_maps_the_same_matches_again(temple):
         assert any("mapped again with them fixed" in w for w in r["warnings"]), layout
         assert r["sfm"]["matches_from"], layout
         assert "extract" not in r["sfm"]["seconds"] and "map" in r["sfm"]["seconds"], layout
+
+
+def test_each_mapper_run_keeps_its_log(temple):
+    """The remap's mapper writes a log of its own beside the first run's: each names the
+    stage folder it mapped into."""
+    for layout, run in temple["runs"].items():
+        logs = run["out"] / "logs"
+        first = (logs / "mapper.log").read_text().splitlines()[0]
+        again = (logs / "mapper-2.log").read_text().splitlines()[0]
+        assert first.startswith("$ ") and again.startswith("$ "), layout
+        matched = run["report"]["sfm"]["matches_from"]
+        assert f"{matched}.partial" in first and f"{matched}.partial" not in again, layout

@@ -65,6 +65,7 @@ class Workspace:
         self._pending: dict[Path, Path] = {}
         self._owned: set[str] | None = None
         self._before: set[str] = set()
+        self._log_runs: dict[str, int] = {}
 
     # what belongs to the tool --------------------------------------------------------------
     @property
@@ -198,7 +199,11 @@ class Workspace:
         return json.loads((stage_dir / "done.json").read_text())
 
     def log(self, name: str) -> Path:
-        return self.logs / f"{name}.log"
+        """The log of the next run of tool `name`: logs/NAME.log, then NAME-2.log, ... when a
+        run calls the tool again (a rung of the SfM ladder, a remap with the focal length held),
+        so no command's output replaces another's."""
+        n = self._log_runs[name] = self._log_runs.get(name, 0) + 1
+        return self.logs / (f"{name}.log" if n == 1 else f"{name}-{n}.log")
 
     # outputs a user opens ------------------------------------------------------------------
     @property
