@@ -165,11 +165,24 @@ def _ok(recs: list[dict], variant: str) -> list[dict]:
             if variant in r["variants"] and "failed" not in r["variants"][variant]]
 
 
+def shape_error_pct(v: dict) -> float | None:
+    """The volume error with the metric scale's share taken out: what the dense and mesh
+    stages got wrong in the model's own frame. A stage after the scale is judged by it, since
+    a scale error of s % moves every volume by ~3s % whatever the shape, and a shape made
+    right can then read worse (a −2 % shape under a +3 % scale reads +1 %)."""
+    if v.get("scale_error_pct") is None:
+        return None
+    k = (1 + v["scale_error_pct"] / 100) ** 3
+    return round(((1 + v["volume_error_pct"] / 100) / k - 1) * 100, 3)
+
+
 def _row(label: str, runs: list[dict], n: int) -> list:
     e = np.abs([v["volume_error_pct"] for v in runs])
+    shape = [abs(x) for x in map(shape_error_pct, runs) if x is not None]
     cover = [v["covered"] for v in runs]
     return [label, f"{len(runs)}/{n}",
-            fmt(e.mean() if len(e) else None), fmt(np.median(e) if len(e) else None),
+            fmt(e.mean() if len(e) else None),
+            fmt(np.mean(shape) if shape else None), fmt(np.median(e) if len(e) else None),
             fmt(e.max() if len(e) else None), f"{int((e <= 4).sum())}" if len(e) else "–",
             f"{sum(cover)}/{len(cover)}" if cover else "–",
             fmt(np.mean([v["half_width_pct"] for v in runs]) if runs else None, 1),
@@ -177,8 +190,8 @@ def _row(label: str, runs: list[dict], n: int) -> list:
             max((v["peak_mb"] for v in runs), default="–")]
 
 
-SUMMARY_HEAD = ["masks", "ok/run", "MAPE %", "median |e| %", "max |e| %", "≤ 4 %",
-                "90 % CI covers", "mean half-width %", "mean s", "peak MB"]
+SUMMARY_HEAD = ["masks", "ok/run", "MAPE %", "shape MAPE %", "median |e| %", "max |e| %",
+                "≤ 4 %", "90 % CI covers", "mean half-width %", "mean s", "peak MB"]
 
 
 def _groups(recs: list[dict], bins: dict) -> list[tuple[str, list[dict]]]:
@@ -204,7 +217,8 @@ def full_section(recs: list[dict], bins: dict) -> list[str]:
     """The mode's tables: per mask variant, per factor, the alternatives, the scale."""
     lines = ["", "Volume error = (vole-mvs − truth) / truth. `exact`: the scene's own images "
              "with exact masks; `drawn`: its faulty masks (only the scenes that draw a fault); "
-             "`none`: no masks. One SfM per scene, shared by its three runs.", "",
+             "`none`: no masks. One SfM per scene, shared by its three runs. Shape: the "
+             "volume error with the metric scale's share taken out (`shape_error_pct`).", "",
              table(SUMMARY_HEAD, [_row(v, _ok(recs, v),
                                        sum(v in r["variants"] for r in recs))
                                   for v in VARIANTS]), "",

@@ -34,13 +34,13 @@ class DenseSettings:
     """Relative widening of each view's [near, far] from the box corners (box may be tight)."""
     window: int = 7
     """ZNCC window side (px, odd) at the stereo resolution."""
-    region_window: bool = False
+    region_window: bool = True
     """With masks, the plane sweep's ZNCC windows keep only the pixels on their centre's side of
-    the mask's outline, so a weakly textured food's outline is not matched at the textured
-    table's depth. It makes the graph cut more accurate on the tuning set, but the fusion's
-    underside rule, chosen with plain windows, then overfills and the fused volume is less
-    accurate: off until the two are chosen together (benchmarks/README.md, "Region
-    windows")."""
+    the mask's outline (`zncc.RegionWindow`), so a weakly textured food's outline is not
+    matched at the textured table's depth, and its points lie less far inside the food.
+    False: the plain window, as without masks. Chosen on the tuning set by the shape error,
+    the volume error with the metric scale's share taken out (benchmarks/README.md, "Region
+    windows by default")."""
     best_k: int = 2
     """Matching cost per plane = mean of the best `best_k` of the neighbour costs."""
     min_zncc: float = 0.5
