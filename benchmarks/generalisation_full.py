@@ -169,7 +169,7 @@ def shape_error_pct(v: dict) -> float | None:
     """The volume error with the metric scale's share taken out: what the dense and mesh
     stages got wrong in the model's own frame. A stage after the scale is judged by it, since
     a scale error of s % moves every volume by ~3s % whatever the shape, and a shape made
-    right can then read worse (a −2 % shape under a +3 % scale reads +1 %)."""
+    right can then read worse (a shape 2 % short under a scale 1 % long reads +1 %)."""
     if v.get("scale_error_pct") is None:
         return None
     k = (1 + v["scale_error_pct"] / 100) ** 3

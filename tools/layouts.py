@@ -218,8 +218,10 @@ class StrayWriter(LayoutWriter):
         self.stream.width, self.stream.height = info.width, info.height
         self.stream.pix_fmt = "yuv420p"
         # identical frames must give identical bytes: x264's macroblock-tree rate control
-        # was seen to vary run to run (even single-threaded), so it is off
-        self.stream.options = {"crf": "16", "preset": "medium", "threads": "1",
+        # was seen to vary run to run (even single-threaded), so it is off. CRF 10, near
+        # lossless: at CRF 16 the layout test's Stray frames moved its SfM scale by ~0.25 %
+        # (a hull 0.8 % smaller from the same masks), which is the encoder, not the loader
+        self.stream.options = {"crf": "10", "preset": "medium", "threads": "1",
                                "x264-params": "mbtree=0"}
         self.rows: list[str] = []
         self._av = av

@@ -198,11 +198,16 @@ class Workspace:
     def read_done(self, stage_dir: Path) -> dict:
         return json.loads((stage_dir / "done.json").read_text())
 
-    def log(self, name: str) -> Path:
-        """The log of the next run of tool `name`: logs/NAME.log, then NAME-2.log, ... when a
+    def new_log(self, name: str) -> Path:
+        """The log for the next run of tool `name`: logs/NAME.log, then NAME-2.log, ... when a
         run calls the tool again (a rung of the SfM ladder, a remap with the focal length held),
         so no command's output replaces another's."""
         n = self._log_runs[name] = self._log_runs.get(name, 0) + 1
+        return self.logs / (f"{name}.log" if n == 1 else f"{name}-{n}.log")
+
+    def log(self, name: str) -> Path:
+        """The log of the latest run of tool `name` in this run (logs/NAME.log if none)."""
+        n = self._log_runs.get(name, 1)
         return self.logs / (f"{name}.log" if n == 1 else f"{name}-{n}.log")
 
     # outputs a user opens ------------------------------------------------------------------

@@ -44,7 +44,7 @@ def import_model(scene: Scene, ws: Workspace, *, preset: str = "default",
             rec.deregister_frame(rec.images[iid].frame_id)
     (tmp / "model").mkdir()
     rec.write_binary(str(tmp / "model"))
-    ws.log("import").write_text(f"reused the COLMAP model {src}: no feature extraction, "
+    ws.new_log("import").write_text(f"reused the COLMAP model {src}: no feature extraction, "
                                 "matching or mapping\n")
     sm = read_model(tmp / "model")
     if len(sm.images) < min_registered:

@@ -98,17 +98,18 @@ def _reconstruct(scene: Scene, images, ws: Workspace, conf: SfmConf, preset: str
     else:
         step("database", lambda: sfm.prepare_database(scene, images, db))
         step("extract", lambda: sfm.extract_features(db, images, conf,
-                                                     ws.log("feature_extractor")))
+                                                     ws.new_log("feature_extractor")))
         if progress:
             progress("match")
         step.seconds.update(sfm.match_features(db, images, scene, conf, tmp,
-                                               ws.log("matcher")))
+                                               ws.new_log("matcher")))
     stats = sfm.check_features(db, len(images.names))
     model = step("map", lambda: sfm.map_model(db, images, conf, tmp / "sparse",
-                                              ws.log("mapper")))
+                                              ws.new_log("mapper")))
     model.rename(tmp / "model")
     if conf.fast_ba and conf.final_ba_tolerance is not None:
-        step("polish", lambda: sfm.polish_model(tmp / "model", conf, ws.log("bundle_adjuster")))
+        step("polish", lambda: sfm.polish_model(tmp / "model", conf,
+                                                ws.new_log("bundle_adjuster")))
     sm = read_model(tmp / "model")
     n_reg = len(sm.images)
     if n_reg < MIN_REGISTERED:
