@@ -3,8 +3,8 @@
 The rendered capture of conftest (16 frames, 400x300) in the native layout is the session's
 `good_run`; the same spec rendered as transforms.json, Polycam, Record3D and Stray gives the
 same pixels (Stray's after near-lossless H.264), the same AR centres and intrinsics, and full
-poses where the native layout has centres only. MTF is not among them: it has no AR poses, its scale
-comes from a checkerboard this capture does not show.
+poses where the native layout has centres only. MTF is not among them: it has no AR poses,
+its scale comes from a checkerboard this capture does not show.
 """
 
 from __future__ import annotations

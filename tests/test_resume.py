@@ -259,6 +259,16 @@ def test_pending_outputs_are_published_together(tmp_path):
     ws.unlock()
 
 
+def test_a_tool_run_again_logs_beside_its_first_log(tmp_path):
+    ws = Workspace(tmp_path / "out")
+    ws.prepare()
+    assert ws.log("mapper") == ws.logs / "mapper.log"  # nothing run yet
+    first, again = ws.new_log("mapper"), ws.new_log("mapper")
+    assert (first.name, again.name) == ("mapper.log", "mapper-2.log")
+    assert ws.log("mapper") == again and ws.new_log("matcher").name == "matcher.log"
+    assert Workspace(ws.root).new_log("mapper").name == "mapper.log"  # a new run starts over
+
+
 # --------------------------------------------------------------------------- the console
 
 

@@ -202,8 +202,8 @@ class Workspace:
         """The log for the next run of tool `name`: logs/NAME.log, then NAME-2.log, ... when a
         run calls the tool again (a rung of the SfM ladder, a remap with the focal length held),
         so no command's output replaces another's."""
-        n = self._log_runs[name] = self._log_runs.get(name, 0) + 1
-        return self.logs / (f"{name}.log" if n == 1 else f"{name}-{n}.log")
+        self._log_runs[name] = self._log_runs.get(name, 0) + 1
+        return self.log(name)
 
     def log(self, name: str) -> Path:
         """The log of the latest run of tool `name` in this run (logs/NAME.log if none)."""

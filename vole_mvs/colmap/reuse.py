@@ -45,7 +45,7 @@ def import_model(scene: Scene, ws: Workspace, *, preset: str = "default",
     (tmp / "model").mkdir()
     rec.write_binary(str(tmp / "model"))
     ws.new_log("import").write_text(f"reused the COLMAP model {src}: no feature extraction, "
-                                "matching or mapping\n")
+                                    "matching or mapping\n")
     sm = read_model(tmp / "model")
     if len(sm.images) < min_registered:
         raise InputError(f"the COLMAP model registers only {len(sm.images)} of the frames",
