@@ -12,7 +12,8 @@ set; the validation set is only measured.
         --candidates '{"noise0": {"mesh": {"noise_factor": 0}}}' > tuning.jsonl
     python -m benchmarks.mesh_sweep --summary tuning.jsonl
 
-One JSON line per scene: the truth, the default's graph-cut, hull and fused volumes, and
+One JSON line per scene: the truth, the metric scale's error (against the true cameras),
+the default's graph-cut, hull and fused volumes, and
 `x_<name>` (fused) and `x_<name>_gc` (graph cut, where the candidate changes the mesher)
 per candidate.
 """
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .common import DATA
-from .generalisation_full import _write_capture, variant_source
+from .generalisation_full import _write_capture, shape_error_pct, variant_source
 
 LOW_CONTRAST = 0.15
 """Scenes below this texture contrast are the weak-texture group of the summary."""
@@ -68,7 +69,9 @@ def _candidates_hook(candidates: dict, out: dict):
 
 def sweep_scene(scene: str, work: Path, gen_dir: Path, variant: str, candidates: dict) -> dict:
     """One scene's default and candidate volumes (a copy of its workspace, then removed)."""
+    from tools.gt_compare import camera_errors
     from vole_mvs import pipeline
+    from vole_mvs.colmap.model import read_model
     from vole_mvs.config import build_conf
 
     src = work / scene / variant
@@ -88,14 +91,18 @@ def sweep_scene(scene: str, work: Path, gen_dir: Path, variant: str, candidates:
                                force="mesh", quiet=True)
         finally:
             iv._fused = default_fused
+        cam = camera_errors(read_model(out / "sparse"), folder / "gt")
     alt = rep["alternatives"]["1"]
     return {"scene": scene, "family": f["family"], "contrast": f["contrast"],
-            "gt": rep["gt_volume_ml"], "fused": alt.get("fused_ml"),
-            "gc": alt.get("graphcut_ml"), "hull": alt.get("hull_ml"), **extra}
+            "gt": rep["gt_volume_ml"], "scale_error_pct": round(cam["scale_error_pct"], 4),
+            "fused": alt.get("fused_ml"), "gc": alt.get("graphcut_ml"),
+            "hull": alt.get("hull_ml"), **extra}
 
 
 def summary(rows: list[dict]) -> list[str]:
-    """MAPE per estimate: all scenes, weak texture, textured; scenes with every estimate."""
+    """MAPE per estimate: all scenes, weak texture, textured; scenes with every estimate.
+    Where the rows have the metric scale's error, the shape MAPE too (`shape_error_pct`):
+    a candidate of the mesh stage changes the shape only, so it is judged by that."""
     rows = [r for r in rows if "gt" in r]
     keys = ["fused", "gc", "hull"] + sorted({k for r in rows for k in r if k.startswith("x_")})
     lines = []
@@ -105,10 +112,19 @@ def summary(rows: list[dict]) -> list[str]:
                if r.get(k) is not None and r["contrast"] < LOW_CONTRAST]
         high = [abs(r[k] / r["gt"] - 1) * 100 for r in rows
                 if r.get(k) is not None and r["contrast"] >= LOW_CONTRAST]
+        shape = [abs(x) for x in (_shape(r, k) for r in rows) if x is not None]
         lines.append(f"{k}: n {len(e)}, MAPE {e.mean():.2f} %, max {e.max():.2f} %, "
                      f"contrast < {LOW_CONTRAST} {_mean(low)} ({len(low)}), "
-                     f"textured {_mean(high)} ({len(high)})")
+                     f"textured {_mean(high)} ({len(high)}), "
+                     f"shape MAPE {_mean(shape)} ({len(shape)})")
     return lines
+
+
+def _shape(row: dict, key: str) -> float | None:
+    if row.get(key) is None:
+        return None
+    return shape_error_pct({"volume_error_pct": (row[key] / row["gt"] - 1) * 100,
+                            "scale_error_pct": row.get("scale_error_pct")})
 
 
 def _mean(x: list[float]) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from benchmarks.generalisation_full import shape_error_pct
+from benchmarks.mesh_sweep import summary
 
 
 def test_a_right_shape_under_a_wrong_scale_reads_zero() -> None:
@@ -22,3 +23,17 @@ def test_a_short_shape_hidden_by_the_scale_is_shown() -> None:
 
 def test_without_a_scale_figure_there_is_none() -> None:
     assert shape_error_pct({"volume_error_pct": 1.0}) is None
+
+
+def test_the_mesh_sweep_summary_gives_the_shape_mape() -> None:
+    # two scenes whose shapes are exact under scales 1 % long and 1 % short; the second
+    # candidate's shapes are 2 % long on both
+    k = 1.01**3
+    rows = [{"gt": 100.0, "contrast": 0.5, "scale_error_pct": 1.0, "fused": 100 * k,
+             "gc": 100 * k, "hull": 100 * k, "x_long": 102 * k},
+            {"gt": 100.0, "contrast": 0.1, "scale_error_pct": -1.0, "fused": 100 * 0.99**3,
+             "gc": 100 * 0.99**3, "hull": 100 * 0.99**3, "x_long": 102 * 0.99**3}]
+    lines = {ln.split(":")[0]: ln for ln in summary(rows)}
+    assert "shape MAPE 0.00 % (2)" in lines["gc"]
+    assert "shape MAPE 2.00 % (2)" in lines["x_long"]
+    assert "MAPE 3.00 %, max 3.03 %" in lines["gc"]  # the volume's MAPE carries the scale
