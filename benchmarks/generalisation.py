@@ -19,13 +19,15 @@ import numpy as np
 from tools.gt_compare import camera_errors
 from tools.scene_generator import SETS, _capped, draw_factors, render_scene, scene_name
 
+from . import observability
 from .common import log
 from .generalisation_full import full_run, full_section, remesh_run
 from .report import fmt, stamp, table
 
 MODES = {"scale": " (rendered, SfM, both scale estimators)",
          "ar": " (no images: the renderer's orbits and AR errors, the SfM taken as exact)",
-         "full": " (the whole pipeline)"}
+         "full": " (the whole pipeline)",
+         "observability": " (no images: what the true cameras cannot see of the true food)"}
 ESTIMATORS = ("sim3", "drift_gls")
 """sim3 = the baseline (plain robust similarity); drift_gls = white noise + random walk."""
 BINS = {
@@ -149,6 +151,9 @@ def run(set_name: str, gen_dir: Path, work: Path, *, count: int | None = None,
     (time.time()) between scenes, so that a long suite can be cut to the time there is."""
     if mode == "remesh":
         return _remesh(set_name, gen_dir, work, deadline)
+    if mode == "observability" and set_name == "plates":
+        raise ValueError("observability: the plates set is not measured (the dish would "
+                         "count as food); use --set tuning or validation")
     records: list[dict] = []
     work.mkdir(parents=True, exist_ok=True)
     for i in range(count or SETS[set_name][1]):  # ar mode: count may exceed the set
@@ -158,6 +163,11 @@ def run(set_name: str, gen_dir: Path, work: Path, *, count: int | None = None,
         f = _capped(draw_factors(set_name, i), max_frames, max_size)
         if mode == "ar":
             records.append({"scene": scene_name(f), "factors": f, **_ar_run(f)})
+            continue
+        if mode == "observability":
+            log(f"generalisation: {scene_name(f)} (observability)")
+            records.append({"scene": scene_name(f), "factors": f, **observability.measure(f)})
+            (work / f"records-{set_name}-{mode}.json").write_text(json.dumps(records, indent=1))
             continue
         folder = gen_dir / scene_name(f)
         _wait_for_other_renderer(folder)
@@ -290,6 +300,8 @@ def section(data: dict) -> str:
                    for r in recs]), "", "</details>"]
     elif data["mode"] == "full":
         lines += full_section(recs, BINS)
+    elif data["mode"] == "observability":
+        lines += observability.section_lines(recs)
     for r in failed:
         lines.append(f"- {r['scene']}: {r['failed']}")
     for r in recs:

@@ -76,6 +76,12 @@ def _rerender(sink: Sink, suite: str, work: Path | None = None) -> int:
                     done.append(d)
         for d in done:
             update_section(sink.readme, f"generalisation-{d['set']}", generalisation.section(d))
+        seen = [d for d in (latest(f"generalisation-{s}-observability")
+                            for s in ("tuning", "validation")) if d]
+        for d in seen:
+            update_section(sink.readme, f"generalisation-{d['set']}-observability",
+                           generalisation.section(d))
+        done += seen
         full = _full_sections(sink, work) if work is not None else 0
         return 0 if done or full else 1
     simple = {"quick": quick.section, "scaling": scaling.section, "ablation": ablation.section,
@@ -153,10 +159,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--set", choices=("tuning", "validation", "plates"), default="validation",
                     help="generalisation: which generated set")
     ap.add_argument("--count", type=int, help="generalisation: first N scenes of the set")
-    ap.add_argument("--mode", choices=("scale", "ar", "full", "remesh"), default="scale",
+    ap.add_argument("--mode", choices=("scale", "ar", "full", "remesh", "observability"),
+                    default="scale",
                     help="generalisation: SfM + both scale estimators; ar: only the AR errors "
                     "on the drawn orbits (no images, --count may exceed the set); full: the "
-                    "whole pipeline; remesh: full's runs again from the mesh stage")
+                    "whole pipeline; remesh: full's runs again from the mesh stage; "
+                    "observability: the space the true cameras cannot see (no images)")
     ap.add_argument("--gen-dir", type=Path, default=ROOT / "data" / "gen",
                     help="generalisation: rendered scenes (rendered there when missing)")
     ap.add_argument("--minutes", type=float, help="generalisation: stop starting scenes "

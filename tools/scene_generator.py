@@ -93,13 +93,20 @@ def _capped(f: dict, max_frames: int | None, max_size: tuple[int, int] | None) -
 
 def render_scene(f: dict, out: Path) -> Path:
     """Draw the solid, size it to the volume and render the capture under out/."""
+    scene = render_capture(capture_spec(f, out), out)
+    (out / "factors.json").write_text(json.dumps(f, indent=1) + "\n")
+    return scene
+
+
+def capture_spec(f: dict, out: Path) -> CaptureSpec:
+    """The renderer's spec of drawn factors `f`; writes the solid, sized, to out/shape.ply."""
     out.mkdir(parents=True, exist_ok=True)
     mesh = draw_shape(f["family"], np.random.default_rng([f["seed"], 100]))
     k = (f["volume_ml"] / (mesh.volume * 1e6)) ** (1 / 3)
     mesh_path = out / "shape.ply"
     mesh.export(mesh_path)
     size_m = float(np.max(mesh.extents)) * k
-    spec = CaptureSpec(
+    return CaptureSpec(
         shapes=(str(mesh_path),), mesh_size_m=size_m, seed=f["seed"], frames=f["frames"],
         width=f["width"], height=f["height"], food_texture=f["food_texture"],
         table_texture=f["table_texture"], contrast=f["contrast"], tint=tuple(f["tint"]),
@@ -112,9 +119,6 @@ def render_scene(f: dict, out: Path) -> Path:
         mask_missed_frames=f["mask_missed_frames"], mask_false_blobs=f["mask_false_blobs"],
         layout=f["layout"], name=f"{f['set']}-{f['index']:02d}-{f['family']}",
         **{k: f[k] for k in ("plate", "plate_floor_mm", "plate_rim_mm") if k in f})
-    scene = render_capture(spec, out)
-    (out / "factors.json").write_text(json.dumps(f, indent=1) + "\n")
-    return scene
 
 
 def scene_name(f: dict) -> str:
