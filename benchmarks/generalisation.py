@@ -151,9 +151,6 @@ def run(set_name: str, gen_dir: Path, work: Path, *, count: int | None = None,
     (time.time()) between scenes, so that a long suite can be cut to the time there is."""
     if mode == "remesh":
         return _remesh(set_name, gen_dir, work, deadline)
-    if mode == "observability" and set_name == "plates":
-        raise ValueError("observability: the plates set is not measured (the dish would "
-                         "count as food); use --set tuning or validation")
     records: list[dict] = []
     work.mkdir(parents=True, exist_ok=True)
     for i in range(count or SETS[set_name][1]):  # ar mode: count may exceed the set

@@ -2,12 +2,12 @@
 closes the unseen as food.
 
 A point of empty space is *seen* when some camera has it in its image and the segment from
-that camera to it misses the food. Empty space no camera sees (under a rounded rim, a
-mushroom's cap, an overhang) is told apart from food by no image. The visual hull and the
-graph cut both fill it, since no silhouette and no ray carves it, and so an estimator that
-closes the unseen space errs by at least its volume. The hull's excess is the empty space in
-the food's bounding box that every silhouette covers: what masks alone cannot carve, and
-stereo can where it is seen.
+that camera to it misses the food (and the dish, on a plate). Empty space no camera sees
+(under a rounded rim, a mushroom's cap, an overhang) is told apart from food by no image.
+The visual hull and the graph cut both fill it, since no silhouette and no ray carves it, and
+so an estimator that closes the unseen space errs by at least its volume. The hull's excess
+is the empty space in the food's bounding box that every silhouette covers: what masks alone
+cannot carve, and stereo can where it is seen.
 
 Measured on the renderer's truth (true meshes, poses and intrinsics of each drawn scene), with
 no images and no reconstruction: `python -m benchmarks.run --suite generalisation --mode
@@ -56,36 +56,40 @@ def _in_view(points: np.ndarray, c2w: np.ndarray, k: np.ndarray, size: tuple[int
     return (z > 0) & (u >= 0) & (u < size[0]) & (v >= 0) & (v < size[1])
 
 
-def _rays_hit(mesh: trimesh.Trimesh, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """Whether the ray from each origin towards its target meets the mesh. The cameras stand
-    well outside the food, so no hit lies past a camera."""
-    d = targets - origins
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return mesh.ray.intersects_any(origins, d)
+def _unit(d: np.ndarray) -> np.ndarray:
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
 def hidden_space(mesh: trimesh.Trimesh, poses: np.ndarray, k: np.ndarray,
-                 size: tuple[int, int], floor_y: float, *, cells: int = CELLS) -> dict:
+                 size: tuple[int, int], floor_y: float, *, dish: trimesh.Trimesh | None = None,
+                 cells: int = CELLS) -> dict:
     """Volumes (mL) on a grid over `mesh`'s box (watertight, metres, +y up) above `floor_y`: the
     food, the empty space no camera sees, and the empty space inside every camera's silhouette.
-    `poses`: (n, 4, 4) camera-to-world, OpenCV axes; `k`: 3x3 intrinsics; `size`: (w, h) px."""
+    `poses`: (n, 4, 4) camera-to-world, OpenCV axes; `k`: 3x3 intrinsics; `size`: (w, h) px.
+    `dish`: a solid that is not food (a plate): it hides what is behind it, is no empty space,
+    and is left out of the silhouettes, as the masks leave it out."""
     points, h = _grid(mesh, floor_y, cells)
     inside = mesh.contains(points)
-    unseen = ~inside
-    in_hull = ~inside
+    empty = ~inside if dish is None else ~inside & ~dish.contains(points)
+    scene = mesh if dish is None else trimesh.util.concatenate([mesh, dish])
+    n_food = len(mesh.faces)  # concatenate keeps the food's faces first
+    unseen, in_hull = empty.copy(), empty.copy()
     for c2w in poses:
         centre = c2w[:3, 3]
-        for keep, towards_camera in ((unseen, True), (in_hull, False)):
-            idx = np.flatnonzero(keep)
-            idx = idx[_in_view(points[idx], c2w, k, size)]
-            if idx.size == 0:
-                continue
+        idx = np.flatnonzero(unseen)
+        idx = idx[_in_view(points[idx], c2w, k, size)]
+        if idx.size:
+            # seen: the segment from the point to the camera is clear (the cameras stand
+            # well outside the food, so no hit lies past one)
             p = points[idx]
-            c = np.broadcast_to(centre, p.shape)
-            if towards_camera:  # seen: the segment camera → point is clear
-                keep[idx[~_rays_hit(mesh, p, c)]] = False
-            else:  # carved: the camera's ray through the point misses the food altogether
-                keep[idx[~_rays_hit(mesh, np.ascontiguousarray(c), p)]] = False
+            unseen[idx[~scene.ray.intersects_any(p, _unit(centre - p))]] = False
+        idx = np.flatnonzero(in_hull)
+        idx = idx[_in_view(points[idx], c2w, k, size)]
+        if idx.size:
+            # carved: the camera's ray through the point meets no food before anything else
+            c = np.ascontiguousarray(np.broadcast_to(centre, (idx.size, 3)))
+            tri = scene.ray.intersects_first(c, _unit(points[idx] - centre))
+            in_hull[idx[(tri < 0) | (tri >= n_food)]] = False
     cell_ml = h**3 * 1e6
     return {"grid_ml": round(float(inside.sum()) * cell_ml, 3),
             "hidden_ml": round(float(unseen.sum()) * cell_ml, 3),
@@ -105,12 +109,11 @@ def measure(f: dict, *, cells: int = CELLS) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         spec = capture_spec(f, Path(tmp))
         world = build_world(spec)
-    if world.plate is not None:
-        raise ValueError("plates are not measured: the dish would count as food")
     poses = true_poses(spec, world)
     mesh = trimesh.util.concatenate([it.world_mesh() for it in world.items])
+    # the food rests on the table, or on the dish's floor
     rec = hidden_space(mesh, poses, true_intrinsics(spec), (spec.width, spec.height),
-                       world.table_y, cells=cells)
+                       float(mesh.bounds[0][1]), dish=world.plate, cells=cells)
     true_ml = sum(it.volume_ml for it in world.items)
     rec.update(true_ml=round(true_ml, 3),
                hidden_pct=round(100 * rec["hidden_ml"] / true_ml, 3),
@@ -141,8 +144,9 @@ def section_lines(recs: list[dict], bar_pct: float = 1.5, worst_pct: float = 4.0
     over = [r["scene"] for r in recs if r["hidden_pct"] > worst_pct]
     over_twin = [r["scene"] for r, t in zip(recs, twin, strict=True) if t > worst_pct]
     return [
-        "Hidden = empty space above the table that no camera sees (every segment from a "
-        "camera that has it in view meets the food), in % of the true volume. The hull and "
+        "Hidden = empty space above the table (or the dish's floor) that no camera sees "
+        "(every segment from a camera that has it in view meets the food or the dish), in % "
+        "of the true volume. The hull and "
         "the graph cut both fill it, so an estimator that closes the unseen as food is high "
         "by at least this much, with perfect images, masks and cameras. Twin floor = "
         "hidden / (2 + hidden): filling the hidden space changes no pixel, so the scene and "

@@ -77,7 +77,7 @@ def _rerender(sink: Sink, suite: str, work: Path | None = None) -> int:
         for d in done:
             update_section(sink.readme, f"generalisation-{d['set']}", generalisation.section(d))
         seen = [d for d in (latest(f"generalisation-{s}-observability")
-                            for s in ("tuning", "validation")) if d]
+                            for s in ("tuning", "validation", "plates")) if d]
         for d in seen:
             update_section(sink.readme, f"generalisation-{d['set']}-observability",
                            generalisation.section(d))

@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 from benchmarks.observability import (
+    _grid,
     hidden_space,
     lowest_elevation_deg,
     measure,
@@ -109,3 +110,19 @@ def test_the_section_names_the_scenes_over_the_worst_scene_bar():
     assert "MAPE at least 6.67 %" in text
     assert "2 of 3 scenes above 4.0 % (the bar's worst scene): s0, s1." in text
     assert "1 scenes above 4.0 % as themselves or as their twin: s1." in text
+
+
+def test_a_dish_hides_what_is_behind_it_and_is_no_food_in_the_silhouettes():
+    # a wide roof over a box: every camera looks at the box's surroundings through it
+    box = trimesh.creation.box([0.02, 0.01, 0.02])
+    box.apply_translation([0, 0.005, 0])
+    roof = trimesh.creation.box([0.4, 0.004, 0.4])
+    roof.apply_translation([0, 0.03, 0])
+    poses, k, size = _ring(30.0)
+    r = hidden_space(box, poses, k, size, 0.0, dish=roof, cells=40)
+    _, h = _grid(box, 0.0, 40)
+    total_ml = len(_grid(box, 0.0, 40)[0]) * h**3 * 1e6
+    assert r["hidden_ml"] == pytest.approx(total_ml - r["grid_ml"], rel=1e-9)
+    assert r["hull_excess_ml"] == 0.0  # the masks show the roof, not food, in every view
+    clear = hidden_space(box, poses, k, size, 0.0, cells=40)
+    assert clear["hidden_ml"] < 0.01 * r["hidden_ml"]
