@@ -85,12 +85,15 @@ def test_native_and_transforms_agree(temple):
 def test_a_focal_length_put_back_maps_the_same_matches_again(temple):
     """Bundle adjustment drifts the temple's calibrated fx by 5-9 %, so the model is mapped
     again with the given focal length held, from the first run's features and verified
-    matches: no second extraction or matching."""
+    matches: no second extraction or matching, and no polish of the first model."""
     for layout, run in temple["runs"].items():
         r = run["report"]
         assert any("mapped again with them fixed" in w for w in r["warnings"]), layout
         assert r["sfm"]["matches_from"], layout
         assert "extract" not in r["sfm"]["seconds"] and "map" in r["sfm"]["seconds"], layout
+        # the first model, thrown away, was not polished
+        first = json.loads((run["out"] / r["sfm"]["matches_from"] / "done.json").read_text())
+        assert first["focal_drift"] and "polish" not in first["seconds"], layout
 
 
 def test_each_mapper_run_keeps_its_log(temple):

@@ -17,6 +17,7 @@ from ..colmap.conf import SfmConf
 from ..colmap.model import read_model
 from ..colmap.reuse import import_model
 from ..errors import ReconstructionError
+from ..focal_check import focal_drift
 from ..scene.model import Scene
 from ..workspace import Workspace, settings_tag
 
@@ -107,7 +108,11 @@ def _reconstruct(scene: Scene, images, ws: Workspace, conf: SfmConf, preset: str
     model = step("map", lambda: sfm.map_model(db, images, conf, tmp / "sparse",
                                               ws.new_log("mapper")))
     model.rename(tmp / "model")
-    if conf.fast_ba and conf.final_ba_tolerance is not None:
+    # a model whose given focal length drifted is mapped again with it held (focal_check):
+    # polishing this one would be thrown away
+    drift = (focal_drift(read_model(tmp / "model"), scene, images.names)
+             if conf.refine_focal and scene.has_intrinsics else None)
+    if conf.fast_ba and conf.final_ba_tolerance is not None and drift is None:
         step("polish", lambda: sfm.polish_model(tmp / "model", conf,
                                                 ws.new_log("bundle_adjuster")))
     sm = read_model(tmp / "model")
@@ -119,6 +124,7 @@ def _reconstruct(scene: Scene, images, ws: Workspace, conf: SfmConf, preset: str
     info = {"stage": "sfm", "preset": preset, "conf": conf, "image_root": str(images.root),
             "matches_from": None if matches_from is None else matches_from.name,
             "images_total": len(images.names), "images_registered": n_reg,
+            "focal_drift": drift,
             "points_sparse": int(len(sm.points)), "seconds": step.seconds,
             "colmap": colmap_info().version, **stats}
     ws.commit(tmp, out, info)
