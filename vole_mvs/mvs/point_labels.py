@@ -134,48 +134,63 @@ def mask_vote_stats(
     masked = _masked_views(views)
     labels = np.unique(np.concatenate([np.unique(v.mask) for v in masked]))
     labels = labels[labels > 0].astype(np.int64)
-    lut = np.full(int(labels.max(initial=0)) + 1, -1, dtype=np.int64)
-    lut[labels] = np.arange(labels.size)
+    # Each thread counts its share of the views into counts of its own, summed at the end.
+    shares = [masked[i::max(1, threads)] for i in range(max(1, threads))]
+    count = partial(_share_votes, X=X, labels=labels, dilate_px=dilate_px, edge_px=edge_px)
+    with ThreadPoolExecutor(len(shares)) as ex:
+        parts = list(ex.map(count, shares))
+    return MaskVotes(labels=labels, seen=np.sum([p[0] for p in parts], axis=0, dtype=np.int32),
+                     inside=np.sum([p[1] for p in parts], axis=0, dtype=np.int32).T.copy(),
+                     abstain=np.sum([p[2] for p in parts], axis=0, dtype=np.int32).T.copy())
 
+
+_SLICE = 1 << 15
+"""Points looked up in a view at once: the temporaries of a slice stay in the cache, those
+of a whole cloud do not (a pass over all of them per view was memory bound, 1.8x slower)."""
+
+
+def _share_votes(views: Sequence[View], *, X: np.ndarray, labels: np.ndarray, dilate_px: int,
+                 edge_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The votes of `views`: (N,) seen, (L, N) inside and (L, N) abstain counts."""
     n = X.shape[0]
     seen = np.zeros(n, dtype=np.int32)
-    inside = np.zeros((n, labels.size), dtype=np.int32)
-    abstain = np.zeros((n, labels.size), dtype=np.int32)
+    inside = np.zeros((labels.size, n), dtype=np.int32)
+    abstain = np.zeros((labels.size, n), dtype=np.int32)
     finite = np.isfinite(X).all(axis=1)
-    look = partial(_view_votes, X=X, finite=finite, dilate_px=dilate_px, edge_px=edge_px)
-    with ThreadPoolExecutor(max(1, threads)) as ex:
-        for idx, lab, near in ex.map(look, masked):
-            seen[idx] += 1
-            hit = lab > 0
-            _count(inside, idx[hit], lut[lab[hit]])
-            if near is not None:
-                edge = ~hit & (near > 0)
-                _count(abstain, idx[edge], lut[near[edge]])
-    return MaskVotes(labels=labels, seen=seen, inside=inside, abstain=abstain)
+    for view in views:
+        mask = _grown(np.asarray(view.mask), dilate_px)
+        near = _grown(mask, edge_px) if edge_px > 0 else None
+        for start in range(0, n, _SLICE):
+            sl = slice(start, start + _SLICE)
+            ok, lab, near_lab = _view_votes(view, X[sl], finite[sl], mask, near)
+            seen[sl] += ok
+            background = ok & (lab == 0)
+            for j, k in enumerate(labels):
+                inside[j, sl] += lab == k
+                if near_lab is not None:
+                    abstain[j, sl] += background & (near_lab == k)
+    return seen, inside, abstain
 
 
-def _count(counts: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> None:
-    """counts[rows, cols] += 1 (each row once per view), by one bincount over the flat
-    index: several times faster than fancy-index += on a 2-D array."""
-    flat = np.bincount(rows * counts.shape[1] + cols, minlength=counts.size)
-    counts += flat.reshape(counts.shape).astype(counts.dtype)
-
-
-def _view_votes(view: View, *, X: np.ndarray, finite: np.ndarray, dilate_px: int,
-                edge_px: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """The points one view sees, the label under each and the label within edge_px of it."""
-    mask = _grown(np.asarray(view.mask), dilate_px)
-    near = _grown(mask, edge_px) if edge_px > 0 else None
+def _view_votes(view: View, x: np.ndarray, finite: np.ndarray, mask: np.ndarray,
+                near: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Per point: whether the view sees it, the label of `mask` under it and of `near` (the
+    mask grown by edge_px) under it; 0 where the view does not see it."""
     mh, mw = mask.shape[:2]
-    uv, z = view.project(X)
+    uv, z = view.project(x)
     # View.K puts pixel centres at integers: pixel c covers [c - 0.5, c + 0.5).
     u = (uv[:, 0] + 0.5) * (mw / view.width)
     v = (uv[:, 1] + 0.5) * (mh / view.height)
     ok = finite & (z > 0) & (u >= 0) & (u < mw) & (v >= 0) & (v < mh)
     idx = np.flatnonzero(ok)
     row, col = v[idx].astype(np.int64), u[idx].astype(np.int64)
-    lab = mask[row, col].astype(np.int64)
-    return idx, lab, None if near is None else near[row, col].astype(np.int64)
+    lab = np.zeros(x.shape[0], dtype=mask.dtype)
+    lab[idx] = mask[row, col]
+    if near is None:
+        return ok, lab, None
+    near_lab = np.zeros(x.shape[0], dtype=mask.dtype)
+    near_lab[idx] = near[row, col]
+    return ok, lab, near_lab
 
 
 def labels_from_votes(
