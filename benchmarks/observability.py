@@ -4,8 +4,10 @@ closes the unseen as food.
 A point of empty space is *seen* when some camera has it in its image and the segment from
 that camera to it misses the food (and the dish, on a plate). Empty space no camera sees
 (under a rounded rim, a mushroom's cap, an overhang) is told apart from food by no image.
-The visual hull and the graph cut both fill it, since no silhouette and no ray carves it, and
-so an estimator that closes the unseen space errs by at least its volume. The hull's excess
+The visual hull and the graph cut both fill it, since no silhouette and no ray carves it: an
+estimator exact on all it sees that closes the unseen space is high by its volume. Filling it
+changes no pixel, so no estimator of the images alone tells a scene from its twin with the
+hidden space filled (`twin_floor_pct`). The hull's excess
 is the empty space in the food's bounding box that every silhouette covers: what masks alone
 cannot carve, and stereo can where it is seen.
 
@@ -146,16 +148,16 @@ def section_lines(recs: list[dict], bar_pct: float = 1.5, worst_pct: float = 4.0
     return [
         "Hidden = empty space above the table (or the dish's floor) that no camera sees "
         "(every segment from a camera that has it in view meets the food or the dish), in % "
-        "of the true volume. The hull and "
-        "the graph cut both fill it, so an estimator that closes the unseen as food is high "
-        "by at least this much, with perfect images, masks and cameras. Twin floor = "
+        "of the true volume. The hull and the graph cut both fill it: an estimator that is "
+        "exact on all it sees and closes the unseen as food is high by this much. Twin floor = "
         "hidden / (2 + hidden): filling the hidden space changes no pixel, so the scene and "
         "its filled twin give one estimate, and any estimator of the images alone is off by "
         "at least this much on one of the two. Hull excess = empty space in the food's "
         "bounding box inside every silhouette, in %: what exact masks alone leave there. "
         "Truth geometry only (the renderer's meshes, poses and intrinsics), no images.", "",
-        f"- Closing the unseen as food: MAPE at least {fmt(float(hid.mean()), 2)} % (the "
-        f"exact-mask bar is ≤ {bar_pct} %); {len(over)} of {len(recs)} scenes above "
+        f"- Exact on all it sees, closing the unseen as food: MAPE "
+        f"{fmt(float(hid.mean()), 2)} % (the exact-mask bar is ≤ {bar_pct} %); "
+        f"{len(over)} of {len(recs)} scenes above "
         f"{worst_pct} % (the bar's worst scene){': ' + ', '.join(over) if over else ''}.",
         f"- Any estimator of the images alone, on the worse of each scene and its twin: MAPE "
         f"at least {fmt(float(twin.mean()), 2)} %; {len(over_twin)} scenes above {worst_pct} "

@@ -107,7 +107,7 @@ def test_the_section_names_the_scenes_over_the_worst_scene_bar():
              "cell_mm": 0.5}
             for i, (fam, h) in enumerate([("cookie", 7.0), ("mushroom", 13.0), ("loaf", 0.0)])]
     text = "\n".join(section_lines(recs))
-    assert "MAPE at least 6.67 %" in text
+    assert "closing the unseen as food: MAPE 6.67 %" in text
     assert "2 of 3 scenes above 4.0 % (the bar's worst scene): s0, s1." in text
     assert "1 scenes above 4.0 % as themselves or as their twin: s1." in text
 
