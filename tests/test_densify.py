@@ -195,3 +195,19 @@ def test_input_errors(scene: SynthScene) -> None:
     bare = [dataclasses.replace(v, image=None) for v in scene.views[:3]]
     with pytest.raises(InputError):
         densify(bare, bounds=scene.bounds, settings=SETTINGS)
+
+
+def test_outside_matches_the_five_compares() -> None:
+    from vole_mvs.mvs.densify import _outside
+
+    rng = np.random.default_rng(3)
+    shape = (40, 60)
+    hz = rng.uniform(0.5, 2.0, shape).astype(np.float32)
+    mx = rng.uniform(0.0, 99.0, shape).astype(np.float32)
+    my = rng.uniform(0.0, 79.0, shape).astype(np.float32)
+    assert _outside(hz, mx, my, (80, 100)) is None  # all inside: no mask at all
+    mx[3, 4], my[5, 6], hz[7, 8], mx[9, 10] = 99.5, -0.01, -1.0, np.float32(99.0)
+    got = _outside(hz, mx, my, (80, 100))
+    want = ~((hz > 0) & (mx >= 0) & (mx <= 99) & (my >= 0) & (my <= 79))
+    assert got is not None and np.array_equal(got, want)
+    assert got.sum() == 3  # 99.0 is the last column: inside

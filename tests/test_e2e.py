@@ -69,6 +69,8 @@ def test_volume_within_5_percent(e2e):
     assert report["mesh_faces"] > 1000 and report["points_object"] > 1000
     for f in ("report.json", "mesh.ply", "object_points.ply", "preview.png"):
         assert (out / f).stat().st_size > 0, f
+    dense = json.loads((_stage(out, "dense") / "done.json").read_text())
+    assert dense["stats"]["points"] == dense["points"] and dense["stats"]["depth_s"] > 0
     logs = {p.name for p in (out / "logs").iterdir()}
     assert {"feature_extractor.log", "matcher.log", "mapper.log"} <= logs
     assert (out / "logs" / "mapper.log").read_text().startswith("$ ")

@@ -448,7 +448,10 @@ def _refine(ref: _Frame, nbs: list[_Frame], depth: np.ndarray, step0: float, ite
         Rrel = nb.R @ ref.R.T
         trel = nb.t - Rrel @ ref.t
         M = nb.K @ Rrel
-        proj.append(((rays @ M.T).astype(np.float32), (nb.K @ trel).astype(np.float32)))
+        a = (rays @ M.T).astype(np.float32)
+        # one contiguous plane per coordinate: the per-offset arithmetic reads them whole
+        proj.append((tuple(np.ascontiguousarray(a[..., k]) for k in range(3)),
+                     (nb.K @ trel).astype(np.float32)))
     c_ok = np.ones_like(rho, dtype=np.float32)
     vol = np.empty((len(offsets),) + rho.shape, np.float32)
     for it in range(iterations):
@@ -458,17 +461,17 @@ def _refine(ref: _Frame, nbs: list[_Frame], depth: np.ndarray, step0: float, ite
             sims = []
             for nb, (a, b) in zip(nbs, proj, strict=True):
                 # x_nb ~ K R_rel ray / rho + K t_rel  ≡  (K R_rel ray) + rho K t_rel
-                hz = a[..., 2] + rk * b[2]
+                hz = a[2] + rk * b[2]
                 inv = 1.0 / hz
-                mx = (a[..., 0] + rk * b[0]) * inv
-                my = (a[..., 1] + rk * b[1]) * inv
+                mx = (a[0] + rk * b[0]) * inv
+                my = (a[1] + rk * b[1]) * inv
                 warped = cv2.remap(nb.grey, mx, my, cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_REPLICATE)
-                nh, nw = nb.shape
-                inside = (hz > 0) & (mx >= 0) & (mx <= nw - 1) & (my >= 0) & (my <= nh - 1)
                 ncc = win.zncc(warped)
                 cv2.max(ncc, 0.0, dst=ncc)
-                ncc *= inside
+                outside = _outside(hz, mx, my, nb.shape)
+                if outside is not None:
+                    ncc[outside] = 0.0
                 sims.append(ncc)
             cv2.subtract(1.0, _topk_mean(sims, s.best_k), dst=vol[k])
         idx = np.argmin(vol, axis=0)
@@ -492,6 +495,20 @@ def _refine(ref: _Frame, nbs: list[_Frame], depth: np.ndarray, step0: float, ite
     out[y0:y1, x0:x1] = sub
     score[y0:y1, x0:x1] = np.where(keep, 1 - c_ok, 0)
     return out, score
+
+
+def _outside(hz: np.ndarray, mx: np.ndarray, my: np.ndarray, shape: tuple[int, int]
+             ) -> np.ndarray | None:
+    """Pixels whose sample (mx, my) at depth hz is behind the neighbour or off its image;
+    None when there are none (the usual case: three min/max passes instead of five compares
+    over the crop)."""
+    nh, nw = shape
+    z0 = cv2.minMaxLoc(hz)[0]
+    x0, x1 = cv2.minMaxLoc(mx)[:2]
+    y0, y1 = cv2.minMaxLoc(my)[:2]
+    if z0 > 0 and x0 >= 0 and x1 <= nw - 1 and y0 >= 0 and y1 <= nh - 1:
+        return None
+    return ~((hz > 0) & (mx >= 0) & (mx <= nw - 1) & (my >= 0) & (my <= nh - 1))
 
 
 def _half(f: _Frame) -> _Frame:

@@ -149,10 +149,12 @@ def main(masks: MasksResult, scale: ScaleResult, ws: Workspace, conf: Reconstruc
     hi = np.max([h.mesh.bounds[1] for h in hulls.values()], axis=0)
     tmp = ws.begin(out)
     with _timed(seconds, "densify"):
-        densify(views, bounds=_pad_bounds(lo, hi), settings=conf.dense,
-                progress=progress).save_ply(tmp / "dense.ply")
+        made = densify(views, bounds=_pad_bounds(lo, hi), settings=conf.dense,
+                       progress=progress)
+        made.save_ply(tmp / "dense.ply")
         # float32 on disk: a fresh run goes on with the very points a resumed run loads
         cloud = DenseCloud.load_ply(tmp / "dense.ply")
+        cloud.stats = made.stats
     with _timed(seconds, "masking"):
         dl = mask_labels(cloud.points, views, rule=vote.rule, min_fraction=vote.min_fraction)
         food = cloud.points[dl > 0]
