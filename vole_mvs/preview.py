@@ -44,14 +44,14 @@ def _shaded(verts: np.ndarray, faces: np.ndarray, colour) -> np.ndarray:
 
 def write_preview(path: Path, *, meshes: list, cameras: np.ndarray, title: str) -> None:
     """Three shaded renderings of the meshes (metres, +y up) and the camera centres."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A Figure of its own renders with Agg and leaves pyplot's backend, which a notebook
+    # calling the library has chosen, alone.
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    colours = plt.get_cmap("tab10")
-    fig = plt.figure(figsize=(15, 5.2))
+    colours = colormaps["tab10"]
+    fig = Figure(figsize=(15, 5.2))
     parts = [coarse(m) for m in meshes]
     allv = np.vstack([p[0] for p in parts if len(p[0])] or [np.zeros((1, 3))])
     lo, hi = allv.min(0), allv.max(0)
@@ -80,5 +80,4 @@ def write_preview(path: Path, *, meshes: list, cameras: np.ndarray, title: str) 
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=90)
-    plt.close(fig)
     os.replace(tmp, path)
