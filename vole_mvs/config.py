@@ -72,7 +72,9 @@ MAX_MASK_NOISE_PX = 20.0
 """Most outline noise --mask-noise takes: beyond it the masks are not a few pixels off."""
 
 PRESETS = {
+    # fast: half the default's depth maps (benchmarks/README.md, "Fewer depth maps")
     "fast": ReconstructConf(preset="fast", sfm=SFM_PRESETS["fast"], view_size=512,
+                            dense=DenseSettings(max_ref_views=24),
                             refine=REFINE_PRESETS["fast"]),
     "default": ReconstructConf(),
     "accurate": ReconstructConf(preset="accurate", sfm=SFM_PRESETS["accurate"], view_size=960,
