@@ -5,13 +5,17 @@ Plain COLMAP is run as a user would script it, every step with COLMAP's own defa
 `colmap sequential_matcher` or `colmap exhaustive_matcher` (for 47 images both are
 plausible choices: one row each), then `colmap mapper`. Each step is its own measured child;
 the features are extracted once and the database copied for the second matcher, the
-extraction's time counted in both rows. vole-mvs runs `reconstruct` with its defaults on the
-native layout (camera centres), the transforms.json layout (full poses) and the native
-layout without its masks (tools/strip_masks.py), each a measured child.
+extraction's time counted in both rows. A third row is what a user who only points COLMAP at
+the photographs runs: `colmap automatic_reconstructor` with its defaults (individual photos,
+high quality; sparse only in this build without CUDA), which matches fewer than 200 images
+exhaustively (COLMAP's AutomaticReconstructionController). vole-mvs runs `reconstruct` with
+its defaults on the native layout (camera centres), the transforms.json layout (full poses)
+and the native layout without its masks (tools/strip_masks.py), each a measured child.
 
-The one option given to COLMAP is `use_gpu 0` for extraction and matching: this build has
-no CUDA, and its OpenGL SiftGPU aborts without a display (`opengl_utils.cc: Check failed:
-context_.create()`), so a user on a headless machine has to pass it too.
+The one option given to COLMAP is `use_gpu 0` (for extraction and matching, or the automatic
+reconstructor's own): this build has no CUDA, and its OpenGL SiftGPU aborts without a display
+(`opengl_utils.cc: Check failed: context_.create()`), so a user on a headless machine has to
+pass it too.
 
 The truth is the published tight bounding box (tools/temple.PUBLISHED_BOX, in the world
 tools/temple.py writes): the mesh's extents are checked per axis. Plain COLMAP's model has
@@ -111,6 +115,31 @@ def plain_colmap(images: Path, work: Path, matcher: str, *, extracted: Path | No
     return rec
 
 
+def automatic_colmap(images: Path, work: Path) -> dict:
+    """`colmap automatic_reconstructor` with its defaults on `images`, one measured child."""
+    from vole_mvs.colmap.binary import build_argv, find_colmap
+
+    fresh(work)
+    work.mkdir()
+    argv = build_argv(find_colmap(), "automatic_reconstructor",
+                      {"log_to_stderr": 1, "workspace_path": work, "image_path": images,
+                       "use_gpu": 0})
+    m = run_measured(argv, log=work / "automatic_reconstructor.log", env=env())
+    step = {"rc": m.returncode, "seconds": round(m.seconds, 2), "peak_mb": round(m.peak_mb, 1)}
+    sparse = work / "sparse"
+    models = registered_per_model(sparse) if sparse.is_dir() else []
+    rec = {"tool": "colmap", "matcher": "automatic", "images_total": len(list(images.iterdir())),
+           "images_registered": models[0] if models else 0, "models": len(models),
+           "registered_per_model": models, "steps": {"automatic": step},
+           "seconds": step["seconds"], "peak_mb": step["peak_mb"], "extraction_reused": False}
+    if m.returncode != 0:
+        rec["failed"] = "automatic_reconstructor failed" + _mapper_why(
+            work / "automatic_reconstructor.log")
+    elif not models:
+        rec["failed"] = "automatic_reconstructor: no model"
+    return rec
+
+
 def _fresh_dir(path: Path) -> Path:
     fresh(path).mkdir()
     return path
@@ -201,6 +230,9 @@ def run(src: Path, work: Path, *, deadline: float | None = None, partial: Path |
         data["colmap"].append(plain_colmap(images, w, matcher, extracted=first))
         first = first or w
         keep()
+    log("realphoto: colmap automatic_reconstructor")
+    data["colmap"].append(automatic_colmap(images, work / "colmap-automatic"))
+    keep()
     for i, label in enumerate(VOLE_ROWS):
         if i and deadline is not None and time.time() > deadline:
             data["skipped"].append(label)
@@ -232,6 +264,13 @@ def _colmap_rows(data: dict) -> list[list]:
     rows = []
     for c in data["colmap"]:
         st = c["steps"]
+        if "automatic" in st:
+            rows.append(["COLMAP automatic_reconstructor (exhaustive matcher)",
+                         f"{c['images_registered']}/{c['images_total']}",
+                         f"{c['models']} ({', '.join(map(str, c['registered_per_model']))})",
+                         "–", "–", "–", "–", fmt(c["seconds"], 0), fmt(c["seconds"], 0),
+                         fmt(c["peak_mb"], 0), "–", "–", c.get("failed", "")])
+            continue
         ext = st["extract"]["seconds"]
         rows.append([f"COLMAP defaults, {c['matcher']} matcher",
                      f"{c['images_registered']}/{c['images_total']}",
@@ -319,11 +358,14 @@ def section(data: dict) -> str:
         "Issue 12: real photographs, `python -m benchmarks.run --suite realphoto`. Plain "
         "COLMAP as a user scripts it (`feature_extractor`, `sequential_matcher` or "
         "`exhaustive_matcher`, `mapper`, all defaults but `use_gpu 0`, which a headless "
-        "machine needs; the extraction run once for both rows) against "
+        "machine needs; the extraction run once for both rows) and COLMAP's own "
+        "`automatic_reconstructor` with its defaults (it matches fewer than 200 photos "
+        "exhaustively; `use_gpu 0`) against "
         "`vole-mvs reconstruct` with its defaults on the capture written by "
         "tools/temple.py (native layout, transforms.json, and native without masks), every "
-        "run a measured child of one process. SfM s: COLMAP's three steps; vole-mvs's "
-        "SfM stage (report.json `seconds.sfm`, every ladder rung it tried). "
+        "run a measured child of one process. SfM s: COLMAP's three steps (its one "
+        "automatic command); vole-mvs's SfM stage (report.json `seconds.sfm`, every "
+        "ladder rung it tried). "
         "Registered: the largest model's images. "
         "Extent error: the mesh's extent against the published tight bounding box "
         f"({', '.join(f'{1000 * e:.1f}' for e in box[1] - box[0])} mm). COLMAP's model has "
@@ -337,8 +379,9 @@ def section(data: dict) -> str:
         *_verdicts(data),
         "",
         f"Load average (1, 5, 15 min) before {', '.join(f'{v:.1f}' for v in lb)}, after "
-        f"{', '.join(f'{v:.1f}' for v in la)}: the machine was shared with other work during "
-        "the run, which slows every row.",
+        f"{', '.join(f'{v:.1f}' for v in la)}: the rows' own processes keep up to "
+        f"{data['machine']['cpus']} cores busy; a load above that is other work, which slows "
+        "every row.",
         "",
         stamp(data["machine"]),
     ])

@@ -1,8 +1,9 @@
 """The real-photograph benchmark's own logic on a few real templeRing photographs.
 
 Plain COLMAP (benchmarks.realphoto.plain_colmap: the real colmap with its defaults) on seven
-neighbouring views of the ring, the second matcher on the copied extraction, the model
-counting, and the extent check and section on what that gives.
+neighbouring views of the ring, the second matcher on the copied extraction, COLMAP's
+automatic_reconstructor on the same views, the model counting, and the extent check and
+section on what that gives.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def colmap_runs(tmp_path_factory) -> list[dict]:
-    from benchmarks.realphoto import plain_colmap
+    from benchmarks.realphoto import automatic_colmap, plain_colmap
     from tools.temple import find_source
 
     src = find_source(ROOT)
@@ -36,13 +37,14 @@ def colmap_runs(tmp_path_factory) -> list[dict]:
         shutil.copyfile(p, images / p.name)
     seq = plain_colmap(images, base / "seq", "sequential")
     exh = plain_colmap(images, base / "exh", "exhaustive", extracted=base / "seq")
-    return [seq, exh]
+    auto = automatic_colmap(images, base / "auto")
+    return [seq, exh, auto]
 
 
 def test_plain_colmap_registers_the_views_and_counts_models(colmap_runs):
     from benchmarks.realphoto import MAPPER_RERUNS
 
-    for rec in colmap_runs:
+    for rec in colmap_runs[:2]:
         assert "failed" not in rec, rec
         assert rec["images_total"] == VIEWS
         assert rec["models"] == len(rec["registered_per_model"]) >= 1
@@ -54,9 +56,19 @@ def test_plain_colmap_registers_the_views_and_counts_models(colmap_runs):
         assert rec["peak_mb"] > 10  # colmap's own memory, measured from /proc
         assert len(rec["mapper_reruns"]) == MAPPER_RERUNS
         assert all(0 <= n <= VIEWS for n in rec["mapper_reruns"]), rec["mapper_reruns"]
-    seq, exh = colmap_runs
+    seq, exh, _ = colmap_runs
     assert exh["extraction_reused"] and not seq["extraction_reused"]
     assert exh["steps"]["extract"] == seq["steps"]["extract"]
+
+
+def test_automatic_reconstructor_row(colmap_runs):
+    auto = colmap_runs[2]
+    assert "failed" not in auto, auto
+    assert auto["matcher"] == "automatic" and set(auto["steps"]) == {"automatic"}
+    assert auto["images_total"] == VIEWS
+    assert VIEWS - 1 <= auto["images_registered"] == max(auto["registered_per_model"]) <= VIEWS
+    assert auto["seconds"] == auto["steps"]["automatic"]["seconds"] > 0
+    assert auto["peak_mb"] > 10
 
 
 def test_extent_check_and_section(colmap_runs):
@@ -75,8 +87,9 @@ def test_extent_check_and_section(colmap_runs):
     data = {"box_m": box.tolist(), "load_before": [1.0, 1.0, 1.0], "colmap": colmap_runs,
             "vole": [vole], "machine": machine()}
     data["ratios"] = ratios(data)
-    assert [r["at_least_as_many"] for r in data["ratios"]] == [False, False]
+    assert [r["at_least_as_many"] for r in data["ratios"]] == [False, False, False]
     text = section(data)
-    # fewer frames and 1e6 s: both comparisons say no to both; -3.5 % is outside 3 %
-    assert text.count("**no**") == 4 and "**outside**" in text
+    # fewer frames and 1e6 s: the three comparisons say no to both; -3.5 % is outside 3 %
+    assert text.count("**no**") == 6 and "**outside**" in text
     assert f"{colmap_runs[0]['images_registered']}/{VIEWS}" in text
+    assert "COLMAP automatic_reconstructor (exhaustive matcher)" in text

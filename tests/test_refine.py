@@ -105,6 +105,23 @@ def test_simplify_to_target():
     assert any(e["name"] == "simplify" for e in log)
 
 
+def test_simplify_within_target_is_skipped_and_changes_nothing():
+    m = noisy_sphere()
+    budget = 10 * len(m.faces)
+    out, log = refine_mesh(m, RefineSettings(target_faces=budget, smoothing="none"))
+    step = next(e for e in log if e["name"] == "simplify")
+    assert step["skipped"] and step["filters"] == [] and step["faces_after"] == len(m.faces)
+    # what the filter itself makes of the same mesh: nothing moves
+    ref, _ = refine_mesh(m, RefineSettings(smoothing="none"))
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(ref.vertices, ref.faces.astype(np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=budget, qualitythr=0.3, preserveboundary=True, preservenormal=True,
+        preservetopology=True, optimalplacement=True, planarquadric=True, autoclean=True)
+    assert np.array_equal(ms.current_mesh().vertex_matrix(), out.vertices)
+    assert np.array_equal(ms.current_mesh().face_matrix(), out.faces)
+
+
 def test_settings_validation_and_preset_override():
     with pytest.raises(ValueError):
         RefineSettings(smoothing="gaussian")

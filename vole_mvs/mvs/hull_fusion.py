@@ -172,7 +172,7 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
         # item's loose hull puts a million voxels above it).
         iu = np.flatnonzero(under)
         hn = hull.vertex_normals @ plane.normal
-        faces_table = hn[cKDTree(hull.vertices).query(Xc[iu])[1]] < st.underside_cos
+        faces_table = hn[cKDTree(hull.vertices).query(Xc[iu], workers=-1)[1]] < st.underside_cos
         under[iu] = faces_table & (plane.signed_distance(Xc[iu]) > st.underside_min_height_m)
     look = np.flatnonzero(~under)
     if not st.fill_seen:
@@ -184,7 +184,7 @@ def fuse(gc: trimesh.Trimesh, hull: trimesh.Trimesh, views: list[View], plane: P
 
     extra = np.flatnonzero(in_gc & ~in_hull)
     if extra.size and len(food_points):
-        dist = cKDTree(food_points).query(grid.centres(extra),
+        dist = cKDTree(food_points).query(grid.centres(extra), workers=-1,
                                           distance_upper_bound=st.support_radius_m)[0]
         remove = extra[~np.isfinite(dist)]
     else:

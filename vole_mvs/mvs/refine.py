@@ -155,12 +155,21 @@ def _run(ms: pymeshlab.MeshSet, name: str, filt: str, params: dict) -> None:
         ) from e
 
 
+def _skipped(name: str, state: dict, why: str) -> dict:
+    return {"name": name, "filters": [], "skipped": why,
+            "faces_before": state["faces"], "faces_after": state["faces"],
+            "volume_before_ml": state["volume_ml"], "volume_after_ml": state["volume_ml"],
+            "closed_before": state["closed"], "closed_after": state["closed"], "seconds": 0.0}
+
+
 def refine_mesh(mesh: trimesh.Trimesh, settings: RefineSettings = RefineSettings()
                 ) -> tuple[trimesh.Trimesh, list[dict]]:
-    """Refined copy of `mesh` and one log entry per step that ran.
+    """Refined copy of `mesh` and one log entry per step.
 
     Each entry: name, filters [(filter, parameters)], faces_before/after, volume_before/after_ml
-    (divergence theorem, meaningful when closed_before/after), seconds.
+    (divergence theorem, meaningful when closed_before/after), seconds; a step with nothing to
+    do (a simplification of a mesh already within ``target_faces``) has no filters and says
+    why under ``skipped``.
     """
     if len(mesh.faces) == 0:
         raise ReconstructionError("mesh to refine has no faces",
@@ -170,9 +179,15 @@ def refine_mesh(mesh: trimesh.Trimesh, settings: RefineSettings = RefineSettings
     # Steps whose parameters depend on the current mesh (remesh edge length) are planned one
     # at a time, after the steps before them have run.
     names = [name for name, _ in _plan(settings, ms)]
+    after = _state(ms)
     for name in names:
         step = list(dict(_plan(settings, ms))[name])
-        before = _state(ms)
+        before = after
+        if name == "simplify" and before["faces"] <= settings.target_faces:
+            # Nothing to collapse: the filter would only build its quadrics (half a second
+            # on 150k faces) and give the mesh back as it was.
+            log.append(_skipped(name, before, "within target_faces"))
+            continue
         t0 = time.perf_counter()
         for filt, params in step:
             _run(ms, name, filt, params)
