@@ -10,7 +10,8 @@ the photographs runs: `colmap automatic_reconstructor` with its defaults (indivi
 high quality; sparse only in this build without CUDA), which matches fewer than 200 images
 exhaustively (COLMAP's AutomaticReconstructionController). vole-mvs runs `reconstruct` with
 its defaults on the native layout (camera centres), the transforms.json layout (full poses)
-and the native layout without its masks (tools/strip_masks.py), each a measured child.
+and the native layout without its masks (tools/strip_masks.py), and on the native layout
+with `--preset fast`, each a measured child.
 
 The one option given to COLMAP is `use_gpu 0` (for extraction and matching, or the automatic
 reconstructor's own): this build has no CUDA, and its OpenGL SiftGPU aborts without a display
@@ -38,8 +39,10 @@ from .report import fmt, stamp, table
 MATCHERS = ("sequential", "exhaustive")
 NO_GPU = {"feature_extractor": {"SiftExtraction.use_gpu": 0},
           "matcher": {"SiftMatching.use_gpu": 0}}
-VOLE_ROWS = ("native", "transforms", "native-no-masks")
+VOLE_ROWS = ("native", "transforms", "native-no-masks", "native-fast")
 """vole-mvs runs, in order; the ones after the first are skipped past the deadline."""
+ROW_RUNS = {"native-fast": ("native", ("--preset", "fast"))}
+"""Rows that run another row's capture with options: label -> (capture, extra arguments)."""
 MAPPER_RERUNS = 2
 """Extra mapper runs per plain-COLMAP row, to show how much its registration varies."""
 TARGET_TIME_RATIO = 0.5
@@ -238,7 +241,9 @@ def run(src: Path, work: Path, *, deadline: float | None = None, partial: Path |
             data["skipped"].append(label)
             continue
         log(f"realphoto: vole-mvs, {label}")
-        data["vole"].append(vole_run(scenes[label], work / f"vole-{label}", label, box))
+        capture, args = ROW_RUNS.get(label, (label, ()))
+        data["vole"].append(vole_run(scenes[capture], work / f"vole-{label}", label, box,
+                                     *args))
         keep()
     data["load_after"] = list(os.getloadavg())
     data["ratios"] = ratios(data)
@@ -362,7 +367,8 @@ def section(data: dict) -> str:
         "`automatic_reconstructor` with its defaults (it matches fewer than 200 photos "
         "exhaustively; `use_gpu 0`) against "
         "`vole-mvs reconstruct` with its defaults on the capture written by "
-        "tools/temple.py (native layout, transforms.json, and native without masks), every "
+        "tools/temple.py (native layout, transforms.json, native without masks, and "
+        "native with `--preset fast`), every "
         "run a measured child of one process. SfM s: COLMAP's three steps (its one "
         "automatic command); vole-mvs's SfM stage (report.json `seconds.sfm`, every "
         "ladder rung it tried). "
