@@ -7,7 +7,7 @@ import pymeshlab
 import pytest
 import trimesh
 
-from vole_mvs.mvs.refine import preset, refine_mesh
+from vole_mvs.mvs.refine import _plan, preset, refine_mesh, to_meshset
 from vole_mvs.mvs.settings import REFINE_PRESETS, RefineSettings
 
 R = 0.04
@@ -111,13 +111,11 @@ def test_simplify_within_target_is_skipped_and_changes_nothing():
     out, log = refine_mesh(m, RefineSettings(target_faces=budget, smoothing="none"))
     step = next(e for e in log if e["name"] == "simplify")
     assert step["skipped"] and step["filters"] == [] and step["faces_after"] == len(m.faces)
-    # what the filter itself makes of the same mesh: nothing moves
+    # what the step's own filter makes of the same mesh: nothing moves
     ref, _ = refine_mesh(m, RefineSettings(smoothing="none"))
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(ref.vertices, ref.faces.astype(np.int32)))
-    ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=budget, qualitythr=0.3, preserveboundary=True, preservenormal=True,
-        preservetopology=True, optimalplacement=True, planarquadric=True, autoclean=True)
+    ms = to_meshset(ref)
+    ((filt, params),) = dict(_plan(RefineSettings(target_faces=budget), ms))["simplify"]
+    getattr(ms, filt)(**params)
     assert np.array_equal(ms.current_mesh().vertex_matrix(), out.vertices)
     assert np.array_equal(ms.current_mesh().face_matrix(), out.faces)
 
